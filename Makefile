@@ -1,0 +1,50 @@
+# Two commands for a newcomer: `make lab` and `make test`. Each sets itself up on a fresh machine.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+PORT ?= 8888
+
+# Offline by construction: nothing downloads weights from a hub at run time.
+export HF_HUB_OFFLINE := 1
+export TRANSFORMERS_OFFLINE := 1
+# Use DSSAT's public files beside the checkout when the user has not named a folder.
+ifeq ($(strip $(LMAG_DSSAT_DATA)),)
+ifneq ($(wildcard ../shared/dssat),)
+export LMAG_DSSAT_DATA := $(abspath ../shared/dssat)
+endif
+endif
+
+.PHONY: setup lab test demo lint bench test-browser clean
+
+$(VENV)/.installed: pyproject.toml
+	@test -x $(PY) || python3 -m venv $(VENV)
+	@# Keep a torch the user put in .venv (e.g. a CUDA build); otherwise the CPU build, not gigabytes of CUDA.
+	@$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[dev]'
+	@touch $@
+
+setup: $(VENV)/.installed
+
+lab: setup
+	@echo "JupyterLab on http://127.0.0.1:$(PORT)/lab (Ctrl-C to stop)"
+	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
+	  --ServerApp.token='' --ServerApp.root_dir=notebooks
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: lint
+	$(VENV)/bin/python -m pytest -q
+
+demo: setup
+	@mkdir -p build
+	$(VENV)/bin/papermill -k python3 notebooks/00_quickstart.ipynb build/00_quickstart.ipynb
+	@echo "Executed notebook written to build/00_quickstart.ipynb"
+
+bench: setup
+	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/lm_update.py
+
+clean:
+	rm -rf build .pytest_cache

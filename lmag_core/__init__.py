@@ -1,0 +1,36 @@
+"""lmag: language models learn crop management on DSSAT CERES-Maize.
+
+The public API: the environment, sites, rewards, baselines and (from the text and agents modules)
+the state-to-text encoders and Q-networks.
+"""
+
+from gymnasium.envs.registration import register
+
+from .actions import N_ACTIONS, decode, encode
+from .baselines import BASELINES, available_baselines, make_baseline
+from .dssat.sites import available_sites, get_site
+from .env import DSSATMaizeEnv
+from .errors import (
+    DataFileNotFoundError,
+    DSSATExecutableError,
+    DSSATRunError,
+    InvalidActionError,
+    InvalidWeightsError,
+    LmagError,
+    ModelNotAvailableError,
+    UnknownSiteError,
+)
+from .rewards import PRESETS, RewardWeights, as_weights
+from .variables import STATE_VARIABLES, VARIABLES, flat_names, variable
+
+__version__ = "0.1.0"
+
+register(id="lmag/DSSATMaize-v0", entry_point="lmag_core.env:DSSATMaizeEnv")
+
+__all__ = [
+    "BASELINES", "N_ACTIONS", "PRESETS", "STATE_VARIABLES", "VARIABLES",
+    "DSSATMaizeEnv", "RewardWeights", "as_weights", "available_baselines", "available_sites",
+    "decode", "encode", "flat_names", "get_site", "make_baseline", "variable",
+    "DataFileNotFoundError", "DSSATExecutableError", "DSSATRunError", "InvalidActionError",
+    "InvalidWeightsError", "LmagError", "ModelNotAvailableError", "UnknownSiteError",
+]

@@ -1,0 +1,43 @@
+"""The paper's 25 discrete actions: nitrogen 0/40/80/120/160 kg N/ha × irrigation 0/6/12/18/24 mm."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from .errors import InvalidActionError
+
+N_ACTIONS = 25
+N_STEP_KG_HA = 40.0
+IRRIGATION_STEP_MM = 6.0
+N_LEVELS = (0.0, 40.0, 80.0, 120.0, 160.0)
+IRRIGATION_LEVELS = (0.0, 6.0, 12.0, 18.0, 24.0)
+
+
+def decode(action) -> tuple[float, float]:
+    """(nitrogen kg N/ha, irrigation mm) of a discrete action: N = 40·(a mod 5), W = 6·(a div 5)."""
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action.item()
+    if isinstance(action, bool) or not isinstance(action, numbers.Integral) or not 0 <= action < N_ACTIONS:
+        raise InvalidActionError(f"action {action!r} is not an integer in 0..{N_ACTIONS - 1}")
+    return N_STEP_KG_HA * (action % 5), IRRIGATION_STEP_MM * (action // 5)
+
+
+def encode(n_kg_ha: float, irrigation_mm: float) -> int:
+    """The discrete action nearest to the given amounts."""
+    i = int(np.clip(round(n_kg_ha / N_STEP_KG_HA), 0, 4))
+    j = int(np.clip(round(irrigation_mm / IRRIGATION_STEP_MM), 0, 4))
+    return 5 * j + i
+
+
+def decode_amounts(action) -> tuple[float, float]:
+    """(nitrogen, irrigation) of a Gym-DSSAT-style dict action ``{'anfer': kg N/ha, 'amir': mm}``."""
+    try:
+        n = float(np.asarray(action["anfer"]).reshape(-1)[0])
+        w = float(np.asarray(action["amir"]).reshape(-1)[0])
+    except (KeyError, TypeError, IndexError, ValueError):
+        raise InvalidActionError(f"action {action!r} must be a dict {{'anfer': kg N/ha, 'amir': mm}}") from None
+    if not (np.isfinite(n) and np.isfinite(w)) or n < 0 or w < 0:
+        raise InvalidActionError(f"action amounts must be finite and >= 0, got anfer={n}, amir={w}")
+    return n, w

@@ -1,0 +1,355 @@
+"""A DQN Q-function whose body is a pretrained language model reading the state as text.
+
+``LMQNetwork`` = encoder (e.g. all-MiniLM-L6-v2, DistilBERT) + head ``pooled -> 512 -> 256 -> 25`` (ReLU).
+Pooling: ``flatten`` (the paper: all 27 token vectors concatenated, head input 27 * hidden), ``cls`` (the
+[CLS] vector) or ``mean`` (masked mean, for variable-length descriptive text).
+
+Training modes (``LMQNetworkConfig.mode``), chosen for CPUs:
+
+* ``full``: end-to-end fine-tuning of embeddings, all layers and head (the paper).
+* ``top-k``: embeddings and the lower ``n_layers - top_k`` layers are frozen; their output hidden states are
+  cached (an LRU cache keyed by the token-id sequence), so an update runs only the top k layers and the head.
+* ``frozen``: the whole encoder is frozen and its final hidden states are cached; only the head trains.
+
+In ``top-k`` and ``frozen`` mode the frozen part runs in eval mode (no dropout) so cached and uncached
+forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
+features instead of token ids.
+
+``make_online_and_target`` builds the online and target networks of DQN. They never share a trainable
+parameter. In ``top-k``/``frozen`` mode they *do* share the frozen part (embeddings, lower layers) and its
+feature cache, to halve memory: those parameters never change, so sharing cannot move the TD target; the
+target's trainable layers and head are separate copies, changed only by ``target.load_state_dict(
+online.state_dict())``.
+
+A checkpoint (``save_pretrained``) is a folder with ``config.json`` (this module's config, version-stamped;
+loading rejects unknown keys), ``backbone/config.json`` (the encoder's Hugging Face config, so loading needs
+no original weights) and ``model.safetensors`` (all weights).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from lmag_core.agents.lm_models import MINILM, Backbone, load_encoder, run_layer
+
+MODES = ("full", "top-k", "frozen")
+POOLINGS = ("flatten", "cls", "mean")
+CONFIG_FORMAT_VERSION = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+BACKBONE_DIR = "backbone"
+
+
+@dataclass
+class LMQNetworkConfig:
+    """Hyperparameters of an LM Q-network; defaults are the paper's architecture on the offline MiniLM."""
+
+    encoder: str = MINILM  # encoder name or local folder, resolved by load_encoder
+    mode: str = "full"  # 'full' fine-tuning, 'top-k' (only top_k layers + head train) or 'frozen' (head only)
+    top_k: int = 1  # trainable top layers in 'top-k' mode
+    pooling: str = "flatten"  # 'flatten' (paper: all token vectors concatenated), 'cls' or 'mean'
+    seq_len: int = 27  # token count the flatten head expects ([CLS] + 25 values + [SEP] for Florida)
+    hidden_sizes: tuple[int, ...] = (512, 256)  # head layers after pooling (paper: 512, 256)
+    n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
+    seed: int = 0  # seeds the head (and the random-distilbert encoder)
+    backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
+    cache_size: int = 10_000  # feature-cache entries (top-k/frozen); ~41 kB each for MiniLM at 27 tokens
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"pooling must be one of {POOLINGS}, got {self.pooling!r}")
+        for name in ("top_k", "seq_len", "n_actions", "cache_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
+
+    def to_dict(self) -> dict:
+        return {"format_version": CONFIG_FORMAT_VERSION, **asdict(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> LMQNetworkConfig:
+        """Inverse of ``to_dict``; unknown keys or another format version raise ValueError."""
+        data = dict(data)
+        version = data.pop("format_version", CONFIG_FORMAT_VERSION)
+        if version != CONFIG_FORMAT_VERSION:
+            raise ValueError(f"config format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown LMQNetworkConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**data)
+
+
+class FeatureCache:
+    """Bounded LRU cache of frozen-layer hidden states, keyed by the bytes of (token ids, attention mask).
+
+    Rows of one sequence length live in one preallocated tensor, so a batch is gathered with a single
+    ``index_select``; each sequence length has its own store of at most ``capacity`` rows.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self._stores: dict[int, _LRUStore] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return sum(len(s.slots) for s in self._stores.values())
+
+    def clear(self) -> None:
+        self._stores.clear()
+        self.hits = self.misses = 0
+
+    def get(self, ids: np.ndarray, mask: np.ndarray,
+            compute: Callable[[np.ndarray], torch.Tensor]) -> torch.Tensor:
+        """Features of every row of ``ids``; ``compute(row_indices)`` fills the misses in one batch."""
+        length = ids.shape[1]
+        keyed = np.ascontiguousarray(np.concatenate([ids, mask], axis=1).astype(np.int32))
+        keys = [row.tobytes() for row in keyed]
+        if len(set(keys)) > self.capacity:
+            raise ValueError(f"a batch of {len(set(keys))} distinct states exceeds the cache size {self.capacity}")
+        store = self._stores.get(length)
+        slots = [None] * len(keys) if store is None else store.touch(keys)
+        missing: dict[bytes, int] = {}
+        for i, (key, slot) in enumerate(zip(keys, slots, strict=True)):
+            if slot is None and key not in missing:
+                missing[key] = i
+        self.misses += len(missing)
+        self.hits += len(keys) - len(missing)
+        if missing:
+            rows = np.fromiter(missing.values(), dtype=np.int64)
+            computed = compute(rows)
+            if store is None:
+                store = self._stores[length] = _LRUStore(self.capacity, computed.shape[1:], computed.dtype)
+            new_slots = dict(zip(missing, store.insert(list(missing), computed), strict=True))
+            slots = [new_slots[k] if s is None else s for k, s in zip(keys, slots, strict=True)]
+        return store.data.index_select(0, torch.as_tensor(slots, dtype=torch.long))
+
+
+class _LRUStore:
+    """Rows of one shape in a growing tensor; ``slots`` maps key -> row, least recently used first."""
+
+    def __init__(self, capacity: int, row_shape: torch.Size, dtype: torch.dtype) -> None:
+        self.capacity = capacity
+        self.slots: OrderedDict[bytes, int] = OrderedDict()
+        self.data = torch.empty((min(capacity, 1024), *row_shape), dtype=dtype)
+
+    def touch(self, keys: list[bytes]) -> list[int | None]:
+        out = []
+        for key in keys:
+            slot = self.slots.get(key)
+            if slot is not None:
+                self.slots.move_to_end(key)
+            out.append(slot)
+        return out
+
+    def insert(self, keys: list[bytes], rows: torch.Tensor) -> list[int]:
+        slots = []
+        for key in keys:
+            if len(self.slots) < self.capacity:
+                slot = len(self.slots)
+                if slot >= self.data.shape[0]:
+                    grown = min(self.capacity, 2 * self.data.shape[0])
+                    self.data = torch.cat([self.data, self.data.new_empty((grown - self.data.shape[0],
+                                                                           *self.data.shape[1:]))])
+            else:
+                _, slot = self.slots.popitem(last=False)  # evict the least recently used
+            self.slots[key] = slot
+            slots.append(slot)
+        self.data[torch.as_tensor(slots, dtype=torch.long)] = rows.detach()
+        return slots
+
+
+class LMQNetwork(nn.Module):
+    """Q(s, ·) for the 25 actions from token ids of the state text; see the module docstring.
+
+    ``encoder_model`` passes an already loaded Hugging Face encoder; otherwise ``config.encoder`` is loaded.
+    """
+
+    def __init__(self, config: LMQNetworkConfig | None = None, encoder_model: nn.Module | None = None) -> None:
+        super().__init__()
+        self.config = config = config or LMQNetworkConfig()
+        model = encoder_model if encoder_model is not None else load_encoder(config.encoder, seed=config.seed)
+        backbone = Backbone(model)
+        self.backbone_config = model.config
+        self.hidden_size = backbone.hidden_size
+        self.vocab_size = backbone.vocab_size
+        self._mask = backbone.mask
+        n = backbone.n_layers
+        if config.mode == "top-k" and not 1 <= config.top_k <= n:
+            raise ValueError(f"top_k must lie in 1..{n} for this {n}-layer encoder, got {config.top_k}")
+        self.n_trainable_layers = {"full": n, "top-k": config.top_k, "frozen": 0}[config.mode]
+        self.embeddings = backbone.embeddings
+        self.lower = nn.ModuleList(backbone.layers[: n - self.n_trainable_layers])  # frozen unless mode='full'
+        self.upper = nn.ModuleList(backbone.layers[n - self.n_trainable_layers:])  # always trained
+        if not config.backbone_dropout:
+            for module in (*self.embeddings.modules(), *self.lower.modules(), *self.upper.modules()):
+                if isinstance(module, nn.Dropout):
+                    module.p = 0.0
+        if self.frozen_cached:
+            self.embeddings.requires_grad_(False)
+            self.lower.requires_grad_(False)
+        pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            layers: list[nn.Module] = []
+            width = pooled
+            for size in config.hidden_sizes:
+                layers += [nn.Linear(width, size), nn.ReLU()]
+                width = size
+            layers.append(nn.Linear(width, config.n_actions))
+            self.head = nn.Sequential(*layers)
+        self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
+        self.train()
+
+    @property
+    def frozen_cached(self) -> bool:
+        """True in 'top-k' and 'frozen' mode: embeddings and lower layers are frozen and cached."""
+        return self.config.mode != "full"
+
+    def train(self, mode: bool = True) -> LMQNetwork:
+        super().train(mode)
+        if self.frozen_cached:  # frozen parts never use dropout, so cached features stay valid
+            self.embeddings.eval()
+            self.lower.eval()
+        return self
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """The parameters an optimiser should update (upper layers and head; everything in 'full' mode)."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    # inputs ---------------------------------------------------------------------------------------------
+    def _inputs(self, input_ids, attention_mask) -> tuple[torch.Tensor, torch.Tensor]:
+        device = self.head[0].weight.device
+        ids = torch.as_tensor(np.asarray(input_ids) if not torch.is_tensor(input_ids) else input_ids,
+                              dtype=torch.long, device=device)
+        if ids.dim() == 1:
+            ids = ids[None]
+        if attention_mask is None:
+            mask = torch.ones_like(ids)
+        else:
+            mask = torch.as_tensor(np.asarray(attention_mask) if not torch.is_tensor(attention_mask)
+                                   else attention_mask, dtype=torch.long, device=device).reshape(ids.shape)
+        if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.vocab_size):
+            raise ValueError(f"token ids must lie in 0..{self.vocab_size - 1} for this encoder")
+        if self.config.pooling == "flatten" and ids.shape[1] != self.config.seq_len:
+            raise ValueError(f"flatten pooling needs exactly {self.config.seq_len} tokens, got {ids.shape[1]}; "
+                             "use the compact encoder or pooling='cls'/'mean' for variable-length text")
+        return ids, mask
+
+    # forward paths --------------------------------------------------------------------------------------
+    def _lower_forward(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        hidden = self.embeddings(ids)
+        layer_mask = self._mask(hidden, mask)
+        for layer in self.lower:
+            hidden = run_layer(layer, hidden, layer_mask)
+        return hidden
+
+    def features(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
+        """Hidden states after the frozen part, shape (N, length, hidden); cached in 'top-k'/'frozen' mode.
+
+        In 'full' mode nothing is frozen and this is the (differentiable) embedding output.
+        """
+        ids, mask = self._inputs(input_ids, attention_mask)
+        if not self.frozen_cached:
+            return self.embeddings(ids)
+        if not use_cache:
+            with torch.no_grad():
+                return self._lower_forward(ids, mask)
+        ids_np, mask_np = ids.cpu().numpy(), mask.cpu().numpy()
+
+        def compute(rows: np.ndarray) -> torch.Tensor:
+            index = torch.as_tensor(rows, device=ids.device)
+            with torch.no_grad():
+                return self._lower_forward(ids[index], mask[index]).cpu()
+
+        return self.cache.get(ids_np, mask_np, compute).to(ids.device)
+
+    def q_from_features(self, features: torch.Tensor, attention_mask=None) -> torch.Tensor:
+        """Q-values (N, n_actions) from ``features`` (the output of ``features``): top layers, pooling, head."""
+        hidden = features
+        mask = (torch.ones(hidden.shape[:2], dtype=torch.long, device=hidden.device) if attention_mask is None
+                else torch.as_tensor(attention_mask, device=hidden.device).reshape(hidden.shape[:2]))
+        if self.upper:
+            layer_mask = self._mask(hidden, mask)
+            for layer in self.upper:
+                hidden = run_layer(layer, hidden, layer_mask)
+        return self.head(self._pool(hidden, mask))
+
+    def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        if self.config.pooling == "flatten":
+            if hidden.shape[1] != self.config.seq_len:
+                raise ValueError(f"flatten pooling needs {self.config.seq_len} tokens, got {hidden.shape[1]}")
+            return hidden.reshape(hidden.shape[0], -1)
+        if self.config.pooling == "cls":
+            return hidden[:, 0]
+        weights = mask.to(hidden.dtype).unsqueeze(-1)
+        return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1.0)
+
+    def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
+        """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
+        ids, mask = self._inputs(input_ids, attention_mask)
+        return self.q_from_features(self.features(ids, mask, use_cache=use_cache), mask)
+
+    def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
+        return self.q_values(input_ids, attention_mask)
+
+    # targets and checkpoints ----------------------------------------------------------------------------
+    def make_target(self) -> LMQNetwork:
+        """A target copy: separate trainable layers and head; shares the frozen part and cache (see module doc)."""
+        memo: dict[int, object] = {}
+        if self.frozen_cached:
+            memo = {id(self.embeddings): self.embeddings, id(self.lower): self.lower, id(self.cache): self.cache}
+        target = copy.deepcopy(self, memo)
+        target.load_state_dict(self.state_dict())
+        return target
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write config, encoder config and weights (safetensors) into ``directory``."""
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
+        self.backbone_config.save_pretrained(directory / BACKBONE_DIR)
+        save_file({k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, directory / WEIGHTS_FILE)
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path) -> LMQNetwork:
+        """Load a ``save_pretrained`` folder, offline and without the original encoder weights."""
+        from safetensors.torch import load_file
+        from transformers import AutoConfig, AutoModel
+
+        from lmag_core.agents.lm_models import _drop_pooler
+
+        directory = Path(directory)
+        config = LMQNetworkConfig.from_dict(json.loads((directory / CONFIG_FILE).read_text()))
+        encoder_config = AutoConfig.from_pretrained(directory / BACKBONE_DIR, local_files_only=True)
+        model = _drop_pooler(AutoModel.from_config(encoder_config))
+        net = cls(config, encoder_model=model)
+        net.load_state_dict(load_file(directory / WEIGHTS_FILE), strict=True)
+        return net
+
+
+def make_online_and_target(config: LMQNetworkConfig | None = None,
+                           encoder_model: nn.Module | None = None) -> tuple[LMQNetwork, LMQNetwork]:
+    """Online and target Q-networks for DQN: equal weights, no shared trainable parameter.
+
+    Sync the target with ``target.load_state_dict(online.state_dict())``.
+    """
+    online = LMQNetwork(config, encoder_model)
+    return online, online.make_target()

@@ -1,0 +1,162 @@
+"""Parsing DSSAT's daily output files into one table of observation variables per day.
+
+Only the columns the environment needs are read. Parsing is vectorised (one numpy conversion per
+file), because each environment step may parse a whole season.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DSSATRunError
+
+OUTPUT_FILES = ("PlantGro.OUT", "PlantN.OUT", "SoilWat.OUT", "SoilNi.OUT", "ET.OUT", "Weather.OUT", "OVERVIEW.OUT")
+
+MATURITY = 10  # RSTG code of physiological maturity in OVERVIEW.OUT
+_MONTHS = {m: i + 1 for i, m in enumerate("JAN FEB MAR APR MAY JUN JUL AUG SEP OCT NOV DEC".split())}
+_STAGE_LINE = re.compile(r"^\s*(\d{1,2}) ([A-Z]{3})\s+(-?\d+) (.{10})\s.*\s(\d+)\s*$")
+
+
+def read_daily(path: Path) -> tuple[list[str], np.ndarray]:
+    """Columns and values (rows × columns) of a single-run DSSAT daily output file."""
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except FileNotFoundError:
+        raise DSSATRunError(f"DSSAT did not write {path.name}") from None
+    start = next((i for i, line in enumerate(lines) if line.startswith("@")), None)
+    if start is None:
+        raise DSSATRunError(f"{path.name} has no table header (@YEAR ...)")
+    columns = lines[start][1:].split()
+    body = [line for line in lines[start + 1 :] if line.strip() and not line.startswith(("*", "@", "!"))]
+    flat = " ".join(body).split()
+    if len(flat) != len(body) * len(columns):
+        raise DSSATRunError(f"{path.name}: rows do not have {len(columns)} whitespace-separated fields")
+    values = np.asarray(flat, dtype=np.float64).reshape(len(body), len(columns)) if body else np.zeros((0, len(columns)))
+    return columns, values
+
+
+def read_stages(path: Path, start: dt.date) -> list[tuple[dt.date, int]]:
+    """(date, RSTG code) of each growth-stage event in OVERVIEW.OUT, in order (10 = maturity)."""
+    events: list[tuple[dt.date, int]] = []
+    if not path.exists():
+        raise DSSATRunError("DSSAT did not write OVERVIEW.OUT")
+    in_table = False
+    for line in path.read_text(errors="replace").splitlines():
+        if "CROP GROWTH" in line and "BIOMASS" in line:
+            in_table = True
+            continue
+        if in_table:
+            m = _STAGE_LINE.match(line)
+            if m:
+                day, mon, stage = int(m.group(1)), _MONTHS[m.group(2)], int(m.group(5))
+                date = dt.date(start.year, mon, day)
+                if date < start:
+                    date = dt.date(start.year + 1, mon, day)
+                events.append((date, stage))
+            elif events and not line.strip():
+                break
+    return events
+
+
+@dataclass
+class Season:
+    """Daily observation variables of one DSSAT run, one row per day of simulation (DAS 1, 2, ...)."""
+
+    start: dt.date
+    values: dict[str, np.ndarray]  # name → (n_days,) or (n_days, n_layers) for sw
+    matured: bool  # physiological maturity was reached (False: forced end date, or crop failure)
+    forced_end: dt.date | None = None  # the run was told to stop (harvest) on this date
+
+    @property
+    def n_days(self) -> int:
+        return len(self.values["dap"])
+
+    def date(self, index: int) -> dt.date:
+        return self.start + dt.timedelta(days=index)
+
+    def observation(self, index: int) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v[index], dtype=np.float32) for k, v in self.values.items()}
+
+    @property
+    def grain_yield(self) -> float:
+        """Grain yield on the last simulated day (kg/ha dry)."""
+        return float(self.values["grnwt"][-1])
+
+
+def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[str], fill: float = 0.0) -> np.ndarray:
+    """Columns ``wanted`` on days DAS 1..n_days; days a file does not cover get ``fill``."""
+    out = np.full((n_days, len(wanted)), fill)
+    das = values[:, columns.index("DAS")].astype(int)
+    keep = (das >= 1) & (das <= n_days)
+    idx = [columns.index(c) for c in wanted]
+    out[das[keep] - 1] = values[keep][:, idx]
+    return out
+
+
+def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> Season:
+    """Read one run's outputs from ``folder``; the season lasts until the last PlantGro day."""
+    pg_cols, pg = read_daily(folder / "PlantGro.OUT")
+    if len(pg) == 0:
+        raise DSSATRunError("PlantGro.OUT is empty: the crop was never planted")
+    n_days = int(pg[-1, pg_cols.index("DAS")])
+    crop = _by_das(pg_cols, pg, n_days, ["DAP", "DTTD", "GWAD", "NSTD", "RDPD", "WSPD", "CWAD", "L#SD", "LAID"])
+    planted = np.zeros(n_days, dtype=bool)
+    planted[pg[:, pg_cols.index("DAS")].astype(int) - 1] = True
+    sw_cols, sw = read_daily(folder / "SoilWat.OUT")
+    layers = [c for c in sw_cols if re.fullmatch(r"SW\d+D", c)]
+    water = _by_das(sw_cols, sw, n_days, ["IRRC", "ROFC", "DTWT", *layers])
+    ni_cols, ni = read_daily(folder / "SoilNi.OUT")
+    nitro = _by_das(ni_cols, ni, n_days, ["NAPC", "NLCC"])
+    pn_cols, pn = read_daily(folder / "PlantN.OUT")
+    uptake = _by_das(pn_cols, pn, n_days, ["NUPC"])
+    et_cols, et = read_daily(folder / "ET.OUT")
+    ep = _by_das(et_cols, et, n_days, ["EPAA"])
+    we_cols, we = read_daily(folder / "Weather.OUT")
+    weather = _by_das(we_cols, we, n_days, ["PRED", "SRAD", "TMXD", "TMND"])
+
+    stage = np.full(n_days, 7.0)  # pre-sowing until the first event says otherwise
+    events = read_stages(folder / "OVERVIEW.OUT", start)
+    for date, code in events:
+        i = (date - start).days
+        if 0 <= i < n_days:
+            stage[i:] = 6 if code == MATURITY else code  # CERES keeps stage 6 from end of grain fill to harvest
+
+    cleach = nitro[:, 1]
+    runoff_cum = water[:, 1]
+    values = {
+        "cumsumfert": nitro[:, 0],
+        "dap": np.where(planted, crop[:, 0], 0.0),
+        "dtt": crop[:, 1],
+        "ep": ep[:, 0],
+        "grnwt": crop[:, 2],
+        "istage": stage,
+        "nstres": np.where(planted, 1.0 - crop[:, 3], 1.0),
+        "rtdep": crop[:, 4] * 100.0,  # RDPD is in m
+        "srad": weather[:, 1],
+        "sw": water[:, 3:],
+        "swfac": np.where(planted, 1.0 - crop[:, 5], 1.0),
+        "tmax": weather[:, 2],
+        "topwt": crop[:, 6],
+        "totir": water[:, 0],
+        "vstage": crop[:, 7],
+        "wtdep": water[:, 2],
+        "xlai": crop[:, 8],
+        "rain": weather[:, 0],
+        "tmin": weather[:, 3],
+        "cleach": cleach,
+        "tleachd": np.diff(cleach, prepend=0.0),
+        "runoff": np.diff(runoff_cum, prepend=0.0),
+        "nupt": uptake[:, 0],
+    }
+    maturity = [(date - start).days for date, code in events if code == MATURITY]
+    matured = bool(maturity) and maturity[0] < n_days
+    if matured and maturity[0] < n_days - 1:
+        # A harvest date forced after maturity keeps the crop in the field: the season ends at maturity.
+        cut = maturity[0] + 1
+        values = {k: v[:cut] for k, v in values.items()}
+    return Season(start, values, matured, forced_end)

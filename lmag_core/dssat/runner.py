@@ -1,0 +1,114 @@
+"""Running DSSAT-CSM once, in a private working folder, and reading back the daily outputs."""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from ..errors import DSSATRunError
+from .executable import find_executable, find_standard_data
+from .outputs import OUTPUT_FILES, Season, parse_season
+
+FILEX_NAME = "LMAG0001.MZX"
+
+
+class DSSATRunner:
+    """Owns one working folder; each :meth:`run` writes a FileX there, runs dscsm048 and parses it.
+
+    ``inputs`` maps a file name to its text or to a path: weather files (``*.WTH``, ``*.CLI``) go to
+    the folder's weather directory, soil files (``*.SOL``) beside the FileX. Parallel environments each
+    own a runner, so they never share files. ``close()`` removes the folder.
+    """
+
+    def __init__(self, inputs: dict[str, str | Path], timeout_s: float = 60.0):
+        self.exe = find_executable()
+        self.home = find_standard_data()
+        self.timeout_s = timeout_s
+        # DSSAT truncates long paths (80 characters): keep the folder name short.
+        self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
+        self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
+        try:
+            (self.folder / "h").symlink_to(self.home, target_is_directory=True)
+            weather = self.folder / "w"
+            weather.mkdir()
+            for name, content in inputs.items():
+                target = (weather if name.upper().endswith((".WTH", ".CLI")) else self.folder) / name
+                if isinstance(content, Path):
+                    target.symlink_to(content.resolve())
+                else:
+                    target.write_text(content)
+            f, h = self.folder, self.folder / "h"
+            (self.folder / "DSSATPRO.L48").write_text(
+                f"WED    {weather}\nCLD    {weather}\nWGD    {weather}\n"
+                f"MMZ    {f} dscsm048 MZCER048\nCRD    {h}/Genotype\nPSD    {h}/Pest\n"
+                f"SLD    {f}\nSTD    {h}/StandardData\n"
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None) -> Season:
+        """Simulate one season from a FileX text; raises DSSATRunError with DSSAT's own message."""
+        if not self.folder.exists():
+            raise DSSATRunError("this DSSAT runner was closed; create a new environment")
+        for name in (*OUTPUT_FILES, "WARNING.OUT", "ERROR.OUT"):
+            (self.folder / name).unlink(missing_ok=True)
+        (self.folder / FILEX_NAME).write_text(filex)
+        env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "DSSAT_HOME": f"{self.folder / 'h'}/"}
+        self.runs += 1
+        try:
+            proc = subprocess.run(
+                [str(self.exe), "C", FILEX_NAME, "1"],
+                cwd=self.folder,
+                env=env,
+                stdin=subprocess.DEVNULL,  # on an error DSSAT waits for <ENTER>; never let it hang
+                capture_output=True,
+                text=True,
+                errors="replace",
+                timeout=self.timeout_s,
+            )
+        except subprocess.TimeoutExpired:
+            raise DSSATRunError(
+                f"DSSAT did not finish within {self.timeout_s:.0f} s (working folder {self.folder}); "
+                "raise timeout_s if the machine is slow"
+            ) from None
+        try:
+            if proc.returncode != 0 or "terminated" in proc.stdout.lower():
+                raise DSSATRunError("DSSAT failed")
+            return parse_season(self.folder, start, forced_end)
+        except DSSATRunError as e:
+            raise DSSATRunError(f"{e}\n{self.diagnostics(proc.stdout)}") from None
+
+    def diagnostics(self, stdout: str) -> str:
+        """DSSAT's own words: ERROR.OUT/MODEL.ERR, the end of WARNING.OUT and of stdout."""
+        parts = []
+        for name in ("ERROR.OUT", "MODEL.ERR"):
+            p = self.folder / name
+            if p.exists():
+                parts.append(f"--- {name}\n" + p.read_text(errors="replace").strip()[-2000:])
+        p = self.folder / "WARNING.OUT"
+        if p.exists():
+            lines = [ln.rstrip() for ln in p.read_text(errors="replace").splitlines() if ln.strip()]
+            parts.append("--- WARNING.OUT (end)\n" + "\n".join(lines[-15:]))
+        tail = "\n".join(ln for ln in stdout.splitlines() if ln.strip())[-1500:]
+        parts.append("--- DSSAT stdout (end)\n" + tail)
+        return "\n".join(parts)
+
+    def close(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def __enter__(self) -> DSSATRunner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # a forgotten close() must not leave folders behind
+        try:
+            self.close()
+        except Exception:
+            pass

@@ -1,0 +1,235 @@
+"""Sites are data: a small JSON spec per site (``lmag_core/sites/*.json``) naming DSSAT's files.
+
+A site spec names the experiment (FileX) and treatment whose cultivar, field, soil, initial
+conditions and planting are used, the weather of each weather mode and how nitrogen and water are
+applied. The experiment's own fertilizer and irrigation schedules are replaced by the agent's.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from ..errors import DataFileNotFoundError, UnknownSiteError
+from . import embedded
+from .filex import Experiment, RunControls, parse_yyddd, yyddd
+
+DATA_ENV = "LMAG_DSSAT_DATA"
+CACHE_ENV = "LMAG_CACHE"
+DATA_COMMIT = "ac780c7532a4babafdf9156051358c5fdf0933e6"  # DSSAT/dssat-csm-data, pinned
+WEATHER_MODES = ("fixed", "historical", "generated")
+
+
+def cache_dir() -> Path:
+    """Where ``lmag data download`` puts DSSAT's public files."""
+    base = os.environ.get(CACHE_ENV) or os.path.join(os.path.expanduser("~"), ".cache", "lmag")
+    return Path(base) / "dssat-data" / DATA_COMMIT[:12]
+
+
+def data_roots() -> list[Path]:
+    """Folders searched for DSSAT's public files, in order: ``$LMAG_DSSAT_DATA``, then the user cache."""
+    roots = []
+    if os.environ.get(DATA_ENV, "").strip():
+        roots.append(Path(os.environ[DATA_ENV]).expanduser())
+    roots.append(cache_dir())
+    return roots
+
+
+def find_data_file(relative: str) -> Path:
+    """A DSSAT data file such as ``Maize/UFGA8201.MZX``; raises naming the file and the folders searched."""
+    roots = data_roots()
+    for root in roots:
+        if (root / relative).is_file():
+            return root / relative
+    searched = ", ".join(str(r) for r in roots)
+    raise DataFileNotFoundError(
+        f"DSSAT data file {relative!r} not found (searched: {searched}). Point {DATA_ENV} at a copy of "
+        f"DSSAT's public data (folders Maize/, Weather/, Soil/), or run `lmag data download`."
+    )
+
+
+@dataclass(frozen=True)
+class Site:
+    """One site spec; see ``lmag_core/sites/*.json``."""
+
+    name: str
+    description: str
+    treatment: int
+    weather_station: str
+    weather_modes: tuple[str, ...]
+    default_weather: str
+    fertilizer: dict
+    irrigation: dict
+    baseline: str
+    experiment: str | None = None
+    soil: str | None = None
+    weather_file: str | None = None
+    climate_file: str | None = None
+    embedded: bool = False
+    figures: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Site:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"site spec {d.get('name')!r} has unknown keys {sorted(unknown)}")
+        d = dict(d)
+        d["weather_modes"] = tuple(d["weather_modes"])
+        return cls(**d)
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def load_experiment(self) -> Experiment:
+        if self.embedded:
+            return Experiment.parse(embedded.experiment_text(self.figures))
+        return Experiment.parse(find_data_file(self.experiment).read_text(errors="replace"))
+
+    def soil_input(self) -> dict[str, str | Path]:
+        if self.embedded:
+            return {"SOIL.SOL": embedded.soil_text(self.figures["soil"])}
+        path = find_data_file(self.soil)
+        return {path.name: path}
+
+    def climate_input(self) -> dict[str, str | Path]:
+        if self.embedded:
+            return {f"{self.weather_station}.CLI": embedded.climate_text(self.figures["climate"])}
+        if not self.climate_file:
+            raise ValueError(f"site {self.name!r} has no climate file, so no generated weather")
+        path = find_data_file(self.climate_file)
+        return {path.name: path}
+
+    def historical_years(self, first_doy: int = 1, last_doy: int = 300) -> list[int]:
+        """Years whose weather file ``{station}{yy}01.WTH`` covers days ``first_doy``..``last_doy``."""
+        years = set()
+        pattern = re.compile(rf"^{self.weather_station}(\d\d)01\.WTH$", re.IGNORECASE)
+        for root in data_roots():
+            folder = root / "Weather"
+            if folder.is_dir():
+                for p in folder.iterdir():
+                    m = pattern.match(p.name)
+                    if m and _covers(p, first_doy, last_doy):
+                        years.add(parse_yyddd(m.group(1) + "001").year)
+        return sorted(years)
+
+    def weather_path(self, year: int) -> Path:
+        return find_data_file(f"Weather/{self.weather_station}{year % 100:02d}01.WTH")
+
+
+def _covers(path: Path, first_doy: int, last_doy: int) -> bool:
+    """Whether a one-year weather file has a record for every day in first_doy..last_doy."""
+    days = set()
+    for line in path.read_text(errors="replace").splitlines():
+        tok = line.split(maxsplit=1)
+        if tok and re.fullmatch(r"\d{5}|\d{7}", tok[0]):
+            days.add(int(tok[0][-3:]))
+    return all(d in days for d in range(first_doy, last_doy + 1))
+
+
+SITES_PACKAGE = "lmag_core.sites"
+
+
+def available_sites() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files(SITES_PACKAGE).iterdir() if p.name.endswith(".json"))
+
+
+def get_site(site: str | Site | dict) -> Site:
+    """A registered site by name (``florida``, ``florida-1982``, ``zaragoza-1995``), a spec dict, or a Site."""
+    if isinstance(site, Site):
+        return site
+    if isinstance(site, dict):
+        return Site.from_dict(site)
+    names = available_sites()
+    if site not in names:
+        raise UnknownSiteError(f"unknown site {site!r}; available: {', '.join(names)}")
+    text = resources.files(SITES_PACKAGE).joinpath(f"{site}.json").read_text()
+    return Site.from_dict(json.loads(text))
+
+
+def shift_year(exp: Experiment, years: int) -> Experiment:
+    """The experiment with its initial-condition and planting dates moved by ``years`` years."""
+
+    def move(code: str) -> str:
+        d = parse_yyddd(code)
+        return yyddd(d.replace(year=d.year + years))
+
+    def retoken(line: str, which: list[int]) -> str:
+        spans = [m.span() for m in re.finditer(r"\S+", line)]
+        chars = list(line)
+        for i in which:
+            if i < len(spans):
+                a, b = spans[i]
+                tok = line[a:b]
+                if re.fullmatch(r"\d{5}", tok):
+                    chars[a:b] = list(move(tok))
+        return "".join(chars)
+
+    sections = {}
+    for name, lines in exp.sections.items():
+        if name.startswith("INITIAL CONDITIONS"):
+            # the level line is "N  PCR ICDAT ...": a crop code, then the date
+            lines = [retoken(ln, [2]) if re.match(r"^\s*\d+\s+[A-Z]{2}\s+\d{5}", ln) else ln for ln in lines]
+        elif name.startswith("PLANTING"):
+            lines = [retoken(ln, [1, 2]) if re.match(r"^\s*\d+\s+\d{5}", ln) else ln for ln in lines]
+        sections[name] = lines
+    return Experiment(exp.header, sections)
+
+
+@dataclass
+class SeasonSetup:
+    """Everything one season's runs need: the experiment, input files and run controls."""
+
+    experiment: Experiment
+    treatment: int
+    inputs: dict[str, str | Path]
+    controls: RunControls
+    weather: str
+    year: int
+
+
+def season_setup(site: Site, weather: str, start_offset_days: int, year: int | None, seed: int) -> SeasonSetup:
+    """The inputs of one season of ``site`` under a weather mode (``fixed``, ``historical``, ``generated``)."""
+    if weather not in site.weather_modes:
+        raise ValueError(
+            f"site {site.name!r} offers weather modes {list(site.weather_modes)}, not {weather!r}"
+        )
+    exp = site.load_experiment()
+    inputs = site.soil_input()
+    sdate = exp.simulation_option("GE", "SDATE")
+    ic = exp.section("INITIAL CONDITIONS")
+    ic_date = next(
+        parse_yyddd(ln.split()[2]) for ln in ic[1] if re.match(r"^\s*\d+\s+[A-Z]{2}\s+\d{5}", ln)
+    ) if ic else None
+    start = parse_yyddd(sdate) if sdate else ic_date
+    base_year = start.year
+    kind = "M"
+    if weather == "fixed":
+        path = find_data_file(site.weather_file)
+        inputs[path.name] = path
+        year = base_year
+    elif weather == "historical":
+        if year is None:
+            raise ValueError("historical weather needs a year")
+        exp = shift_year(exp, year - base_year)
+        start = start.replace(year=year)
+        path = site.weather_path(year)
+        inputs[path.name] = path
+    else:  # generated by DSSAT's WGEN from the climate file; RSEED makes it reproducible
+        inputs.update(site.climate_input())
+        kind = "W"
+        year = base_year
+    start = start - dt.timedelta(days=start_offset_days)
+    controls = RunControls(
+        start=start,
+        weather=kind,
+        seed=seed,
+        fertilizer_code=site.fertilizer["code"],
+        fertilizer_method=site.fertilizer["method"],
+        fertilizer_depth_cm=site.fertilizer["depth_cm"],
+        irrigation_code=site.irrigation["code"],
+    )
+    return SeasonSetup(exp, site.treatment, inputs, controls, weather, year)

@@ -1,0 +1,76 @@
+"""The paper's reward: r_t = w1·Y·[harvest at t] − w2·N_t − w3·W_t − w4·L_t.
+
+Y is grain yield at harvest (kg/ha dry), N_t nitrogen applied on the day (kg N/ha), W_t irrigation
+(mm) and L_t nitrate leached on the day (kg N/ha). Presets are data; RF1 is economic profit in $/ha.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from .errors import InvalidWeightsError
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms: w1 per kg/ha of yield, w2 per kg N/ha, w3 per mm, w4 per kg N/ha leached."""
+
+    w1: float
+    w2: float
+    w3: float
+    w4: float = 0.0
+
+    def __post_init__(self):
+        for name in ("w1", "w2", "w3", "w4"):
+            value = getattr(self, name)
+            try:
+                ok = math.isfinite(float(value))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise InvalidWeightsError(f"reward weight {name}={value!r} is not a finite number")
+
+    def reward(self, yield_kg_ha: float, n_kg_ha: float, irrigation_mm: float, leached_kg_ha: float) -> float:
+        """The reward of one day; pass yield_kg_ha=0 on every day but harvest."""
+        return self.w1 * yield_kg_ha - self.w2 * n_kg_ha - self.w3 * irrigation_mm - self.w4 * leached_kg_ha
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.w1, self.w2, self.w3, self.w4)
+
+
+PRESETS: dict[str, RewardWeights] = {
+    "RF1": RewardWeights(0.158, 0.79, 1.1, 0.0),  # economic profit, $/ha
+    "RF2": RewardWeights(0.158, 0.79, 0.0, 0.0),  # free water
+    "RF3": RewardWeights(0.158, 0.0, 1.1, 0.0),  # free nitrogen
+    "RF4": RewardWeights(0.158, 1.58, 1.1, 0.0),  # doubled nitrogen price
+    "RF5": RewardWeights(0.2, 1.0, 1.0, 5.0),  # with nitrate leaching
+}
+PRESET_DESCRIPTIONS = {
+    "RF1": "economic profit ($/ha): maize price, N price, water price",
+    "RF2": "free water",
+    "RF3": "free nitrogen",
+    "RF4": "doubled nitrogen price",
+    "RF5": "with a penalty on nitrate leaching",
+}
+
+
+def as_weights(spec: str | RewardWeights | Iterable[float]) -> RewardWeights:
+    """RewardWeights from a preset name, a RewardWeights, or 3–4 numbers (e.g. ``"0.158,0.79,1.1,0"``)."""
+    if isinstance(spec, RewardWeights):
+        return spec
+    if isinstance(spec, str):
+        key = spec.strip().upper()
+        if key in PRESETS:
+            return PRESETS[key]
+        if "," not in spec:
+            raise InvalidWeightsError(f"unknown reward preset {spec!r}; presets: {', '.join(PRESETS)} or 'w1,w2,w3,w4'")
+        try:
+            spec = [float(x) for x in spec.split(",")]
+        except ValueError:
+            raise InvalidWeightsError(f"reward weights {spec!r} must be numbers like '0.158,0.79,1.1,0'") from None
+    values = list(spec)
+    if len(values) not in (3, 4):
+        raise InvalidWeightsError(f"reward weights need 3 or 4 numbers (w1, w2, w3[, w4]), got {len(values)}")
+    return RewardWeights(*values)

@@ -1,0 +1,102 @@
+"""The one schema of observation variables: names, meaning, unit, DSSAT source and normalisation range.
+
+Names follow Gym-DSSAT's 'all' mode (which follows CERES-Maize's Fortran names). Everything that needs
+to know about a variable (the parser, the environment's observation space, the normaliser, the text
+encoders, environment.md) reads it from here, so nothing indexes a state by position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One observation variable.
+
+    ``low``/``high`` bound the normalisation range in physical units: the normaliser maps
+    [low, high] affinely onto the integers 0..300 (one WordPiece token each).
+    """
+
+    name: str
+    description: str
+    unit: str
+    source: str  # DSSAT output file and column, with the conversion applied
+    low: float
+    high: float
+    per_layer: bool = False  # one value per soil layer (sw)
+    in_state: bool = True  # part of the paper's 'all'-mode state (the 25 values for Florida)
+
+    @property
+    def resolution(self) -> float:
+        """Physical size of one normalised step (``(high - low) / 300``)."""
+        return (self.high - self.low) / NORMALISED_MAX
+
+
+NORMALISED_MAX = 300
+
+# Order is the paper's state order (Gym-DSSAT's alphabetical 'all' mode); sw expands to one value per layer.
+VARIABLES: tuple[Variable, ...] = (
+    Variable("cumsumfert", "cumulative nitrogen fertilizer applied", "kg N/ha", "SoilNi.OUT NAPC", 0, 12000),
+    Variable("dap", "days after planting", "d", "PlantGro.OUT DAP (0 before planting)", 0, 300),
+    Variable("dtt", "growing degree days of the day", "°C·d", "PlantGro.OUT DTTD", 0, 30),
+    Variable("ep", "actual plant transpiration of the day", "mm/d", "ET.OUT EPAA", 0, 15),
+    Variable("grnwt", "grain weight (dry)", "kg/ha", "PlantGro.OUT GWAD", 0, 15000),
+    Variable(
+        "istage",
+        "CERES-Maize stage: 7 pre-sowing, 8 sowing-germination, 9 germination-emergence, "
+        "1 emergence-end juvenile, 2 end juvenile-floral initiation, 3 floral initiation-silking, "
+        "4 silking-beginning of grain fill, 5 grain fill, 6 end of grain fill-harvest",
+        "code",
+        "OVERVIEW.OUT growth-stage table (RSTG; 10 maps to 6)",
+        0,
+        300,
+    ),
+    Variable("nstres", "nitrogen stress factor (1 = no stress)", "-", "PlantGro.OUT 1 - NSTD", 0, 1),
+    Variable("rtdep", "root depth", "cm", "PlantGro.OUT RDPD × 100", 0, 300),
+    Variable("srad", "solar radiation", "MJ/m²/d", "Weather.OUT SRAD", 0, 40),
+    Variable(
+        "sw", "volumetric soil water content of each layer", "cm³/cm³", "SoilWat.OUT SW1D..SWnD", 0, 0.6,
+        per_layer=True,
+    ),
+    Variable("swfac", "soil water stress factor (1 = no stress)", "-", "PlantGro.OUT 1 - WSPD", 0, 1),
+    Variable("tmax", "maximum air temperature", "°C", "Weather.OUT TMXD", -20, 50),
+    Variable("topwt", "above-ground biomass (dry)", "kg/ha", "PlantGro.OUT CWAD", 0, 30000),
+    Variable("totir", "cumulative irrigation", "mm", "SoilWat.OUT IRRC", 0, 1800),
+    Variable("vstage", "vegetative stage (leaf number)", "leaves", "PlantGro.OUT L#SD", 0, 30),
+    Variable("wtdep", "water table depth", "cm", "SoilWat.OUT DTWT", 0, 600),
+    Variable("xlai", "leaf area index", "m²/m²", "PlantGro.OUT LAID", 0, 10),
+    # Beyond the paper's state: weather, leaching, runoff and uptake, for rewards, plots and partial encoders.
+    Variable("rain", "rainfall of the day", "mm/d", "Weather.OUT PRED", 0, 200, in_state=False),
+    Variable("tmin", "minimum air temperature", "°C", "Weather.OUT TMND", -30, 40, in_state=False),
+    Variable("cleach", "cumulative nitrate leaching", "kg N/ha", "SoilNi.OUT NLCC", 0, 600, in_state=False),
+    Variable("tleachd", "nitrate leached on the day", "kg N/ha/d", "SoilNi.OUT ΔNLCC", 0, 60, in_state=False),
+    Variable("runoff", "surface runoff of the day", "mm/d", "SoilWat.OUT ΔROFC", 0, 150, in_state=False),
+    Variable("nupt", "cumulative plant nitrogen uptake", "kg N/ha", "PlantN.OUT NUPC", 0, 600, in_state=False),
+)
+
+BY_NAME: dict[str, Variable] = {v.name: v for v in VARIABLES}
+STATE_VARIABLES: tuple[str, ...] = tuple(v.name for v in VARIABLES if v.in_state)
+ALL_VARIABLES: tuple[str, ...] = tuple(v.name for v in VARIABLES)
+
+
+def variable(name: str) -> Variable:
+    """The schema entry of ``name``; raises KeyError naming the known variables."""
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise KeyError(f"unknown observation variable {name!r}; known: {', '.join(ALL_VARIABLES)}") from None
+
+
+def flat_names(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple[str, ...]:
+    """Names of the flattened state, per-layer variables expanded (``sw1`` .. ``swN``).
+
+    Florida has 9 soil layers, so the paper's state has 16 + 9 = 25 values; Zaragoza has 7 (23 values).
+    """
+    out: list[str] = []
+    for name in names:
+        if variable(name).per_layer:
+            out.extend(f"{name}{i + 1}" for i in range(n_layers))
+        else:
+            out.append(name)
+    return tuple(out)
