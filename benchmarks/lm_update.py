@@ -7,7 +7,8 @@ Adam step, loss = MSE between the taken action's Q and the TD target (as in Clea
 replay sample are already in the feature cache, as they are after their first visit in training (the
 first visit costs one forward of the frozen layers, paid when acting). ``full`` is measured in the same run
 so the ratios compare like with like. ``frozen+cls`` is the frozen mode with [CLS] pooling (head input 384
-instead of 27 * 384), shown because the paper's flatten head dominates the frozen update. Acting latency is one state -> 25 Q-values (median of repeats).
+instead of 27 * 384), shown because the paper's flatten head dominates the frozen update. Acting latency
+is one state -> 25 Q-values (median of repeats).
 
 Run (lmag installed, or PYTHONPATH=.):  HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 python benchmarks/lm_update.py
       python benchmarks/lm_update.py --batches 32 --models all-MiniLM-L6-v2 --repeats 1   (quick)
@@ -91,8 +92,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[32, 128, 512], help="batch sizes")
     parser.add_argument("--models", nargs="+", default=[MINILM, RANDOM_DISTILBERT], help="encoders")
-    parser.add_argument("--modes", nargs="+", default=["full", "top-k", "frozen", "frozen+cls"],
-                        help="training modes; '+cls' pools the [CLS] vector instead of flattening all tokens")
+    parser.add_argument(
+        "--modes",
+        nargs="+",
+        default=["full", "top-k", "frozen", "frozen+cls"],
+        help="training modes; '+cls' pools the [CLS] vector instead of flattening all tokens",
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed updates per cell (cached modes)")
     parser.add_argument("--full-repeats", type=int, default=1, help="timed updates per cell in full mode")
     parser.add_argument("--act-repeats", type=int, default=50, help="acting latency repeats")

@@ -23,7 +23,7 @@ from .dssat.outputs import Season
 from .dssat.runner import DSSATRunner
 from .dssat.sites import WEATHER_MODES, SeasonSetup, get_site, season_setup
 from .rewards import PRESETS, RewardWeights, as_weights
-from .variables import ALL_VARIABLES, VARIABLES
+from .variables import VARIABLES
 
 MODES = ("all", "fertilization", "irrigation")
 LOOKAHEADS = ("adaptive", "maturity", "next-day")
@@ -129,12 +129,7 @@ class DSSATMaizeEnv(gym.Env):
         self._prepare(self._draw_setting(np.random.default_rng(0)))
         season = self._null_season = self._run(Management(), None)
         self.n_layers = season.values["sw"].shape[1]
-        self.observation_space = spaces.Dict(
-            {
-                name: spaces.Box(-np.inf, np.inf, shape=(self.n_layers,) if name == "sw" else (), dtype=np.float32)
-                for name in ALL_VARIABLES
-            }
-        )
+        self.observation_space = spaces.Dict({v.name: self._box(v) for v in VARIABLES})
         if action_format == "discrete":
             self.action_space = spaces.Discrete(act.N_ACTIONS)
         else:
@@ -148,6 +143,13 @@ class DSSATMaizeEnv(gym.Env):
         self._management = Management()
         self.day = 0
         self.cumulative_n_kg_ha = self.cumulative_irrigation_mm = 0.0
+        self._runs_at_reset = 0
+
+    def _box(self, v) -> spaces.Box:
+        # Physical bounds, wider than the normalisation range (which clips, and counts clips).
+        low = 0.0 if v.low >= 0 else v.low - (v.high - v.low)
+        high = 10.0 * v.high
+        return spaces.Box(low, high, shape=(self.n_layers,) if v.per_layer else (), dtype=np.float32)
 
     # -- DSSAT runs ------------------------------------------------------------------------------
     def _draw_setting(self, rng: np.random.Generator) -> tuple[str, int | None, int]:
@@ -188,6 +190,7 @@ class DSSATMaizeEnv(gym.Env):
         if setting != self._setting or self._null_season is None:
             self._prepare(setting)
             self._null_season = self._run(Management(), None)
+        self._runs_at_reset = self.dssat_runs  # the no-management run of reset is not counted
         self._management = Management()
         self._season = self._null_season  # zero management so far: the no-management season is exact
         self._season_events = 0  # management events the cached season was run with
@@ -280,7 +283,7 @@ class DSSATMaizeEnv(gym.Env):
             "cumulative_irrigation_mm": self.cumulative_irrigation_mm,
             "rewards": rewards,
             "grain_yield_kg_ha": float(s.values["grnwt"][self.day]) if terminated else None,
-            "dssat_runs": self.dssat_runs,
+            "dssat_runs": self.dssat_runs - self._runs_at_reset,  # this episode's DSSAT executions
             "weather": self._setting[0],
             "year": self._setup.year,
             "weather_seed": self._setting[2] if self._setting[0] == "generated" else None,
@@ -298,6 +301,16 @@ class DSSATMaizeEnv(gym.Env):
         if self._runner is not None:
             self._runner.close()
             self._runner = None
+
+    @property
+    def current_date(self) -> dt.date:
+        """The date of the current observation."""
+        return self._season.date(self.day)
+
+    @property
+    def season(self) -> Season:
+        """The DSSAT season the current observation was read from (days up to now are final)."""
+        return self._season
 
     @property
     def management(self) -> Management:

@@ -54,7 +54,11 @@ def test_compact_ids_have_cls_values_sep(n_layers):
 
 
 def test_encoders_are_deterministic():
-    for name, numbers in [("compact", "normalised"), ("descriptive", "normalised"), ("descriptive", "physical")]:
+    for name, numbers in [
+        ("compact", "normalised"),
+        ("descriptive", "normalised"),
+        ("descriptive", "physical"),
+    ]:
         a, b = make_encoder(name, numbers=numbers), make_encoder(name, numbers=numbers)
         obs = observation(seed=3)
         assert a.encode(obs) == a.encode(obs) == b.encode(obs)

@@ -41,7 +41,10 @@ def test_affine_steps_and_round_half_up():
         assert (norm.normalise_values(below[:, None])[:, 0] == steps).all(), var.name
         assert (norm.normalise_values(above[:, None])[:, 0] == steps + 1).all(), var.name
     xlai = Normaliser(("xlai",), n_layers=0)
-    assert xlai.normalise_values(np.array([[4.5 / 30], [5.5 / 30]]))[:, 0].tolist() == [5, 6]  # half up, not even
+    assert xlai.normalise_values(np.array([[4.5 / 30], [5.5 / 30]]))[:, 0].tolist() == [
+        5,
+        6,
+    ]  # half up, not even
 
 
 def test_clipping_is_counted_per_value_and_resettable():
@@ -52,7 +55,9 @@ def test_clipping_is_counted_per_value_and_resettable():
     obs["sw"] = np.array([0.7] + [0.2] * 8, np.float32)  # layer 1 above 0.6
     out = norm.normalise(obs)
     names = norm.flat_names
-    assert out[names.index("xlai")] == 300 and out[names.index("tmax")] == 0 and out[names.index("sw1")] == 300
+    assert (
+        out[names.index("xlai")] == 300 and out[names.index("tmax")] == 0 and out[names.index("sw1")] == 300
+    )
     counts = norm.clip_counts
     assert counts["xlai"] == counts["tmax"] == counts["sw1"] == 1
     assert sum(counts.values()) == 3
@@ -82,7 +87,17 @@ def test_flatten_is_by_name_for_nine_and_seven_layers():
 def test_subset_and_inferred_layers():
     norm = Normaliser(("xlai", "sw", "dap"))
     out = norm.normalise(observation(7))
-    assert norm.n_layers == 7 and norm.flat_names == ("xlai", "sw1", "sw2", "sw3", "sw4", "sw5", "sw6", "sw7", "dap")
+    assert norm.n_layers == 7 and norm.flat_names == (
+        "xlai",
+        "sw1",
+        "sw2",
+        "sw3",
+        "sw4",
+        "sw5",
+        "sw6",
+        "sw7",
+        "dap",
+    )
     assert out[0] == 150 and out[-1] == 150
     with pytest.raises(ValueError, match="9 soil layers, expected 7"):
         norm.normalise(observation(9))
@@ -106,8 +121,12 @@ def test_denormalise_inverts_to_within_one_step():
     norm = Normaliser(STATE_VARIABLES, n_layers=9)
     physical = norm.flatten(observation(fraction=0.37))
     back = norm.denormalise(norm.normalise_values(physical))
-    steps = np.array([variable(n.rstrip("0123456789") if n.startswith("sw") and n != "swfac" else n).resolution
-                      for n in norm.flat_names])
+    steps = np.array(
+        [
+            variable(n.rstrip("0123456789") if n.startswith("sw") and n != "swfac" else n).resolution
+            for n in norm.flat_names
+        ]
+    )
     assert (np.abs(back - physical) <= steps / 2 + 1e-6).all()
 
 
@@ -146,7 +165,9 @@ def test_clip_report_fails_on_clipping_and_on_coarse_ranges():
 
     coarse = synthetic_season()
     for day, obs in enumerate(coarse):
-        obs["cumsumfert"] = np.asarray(day * 1.0, np.float32)  # 150 distinct kg, only ~5 integers (40 kg steps)
+        obs["cumsumfert"] = np.asarray(
+            day * 1.0, np.float32
+        )  # 150 distinct kg, only ~5 integers (40 kg steps)
     report = clip_report(coarse)
     row = {r.name: r for r in report.rows}["cumsumfert"]
     assert row.distinct_physical == 150 and row.distinct_integers < 10

@@ -48,8 +48,11 @@ def test_compact_encoder_ids_equal_the_tokenizer_on_its_text(tokenizer):
     encoder = make_encoder("compact")
     observations = []
     for _ in range(50):
-        obs = {v.name: np.asarray(rng.uniform(v.low - 0.1 * (v.high - v.low), v.high * 1.1), np.float32)
-               for v in VARIABLES if not v.per_layer}
+        obs = {
+            v.name: np.asarray(rng.uniform(v.low - 0.1 * (v.high - v.low), v.high * 1.1), np.float32)
+            for v in VARIABLES
+            if not v.per_layer
+        }
         obs["sw"] = rng.uniform(0, 0.7, 9).astype(np.float32)
         observations.append(obs)
     fast, mask = encoder.encode_ids_batch(observations)

@@ -30,14 +30,18 @@ MINILM_ALIASES = (MINILM, "sentence-transformers/all-MiniLM-L6-v2")
 
 
 def _drop_pooler(model: nn.Module) -> nn.Module:
-    """BERT's pooler is unused by the Q-network; removing it keeps every parameter trained or frozen for a reason."""
+    """Remove BERT's pooler: the Q-network never uses it, so every remaining parameter is trained or frozen."""
     if getattr(model, "pooler", None) is not None:
         model.pooler = None
     return model
 
 
 def load_encoder(name_or_path: str = MINILM, *, seed: int = 0) -> nn.Module:
-    """A Hugging Face encoder model (``BertModel``/``DistilBertModel``), loaded offline; see the module docstring."""
+    """A Hugging Face encoder (``BertModel``/``DistilBertModel``), loaded offline; see the module docstring.
+
+    A Q-network built on the returned model takes over its modules (it freezes and re-wires them), so load
+    one model per network.
+    """
     from transformers import AutoModel, DistilBertConfig, DistilBertModel
 
     if name_or_path in MINILM_ALIASES:
@@ -49,12 +53,15 @@ def load_encoder(name_or_path: str = MINILM, *, seed: int = 0) -> nn.Module:
     try:
         model = AutoModel.from_pretrained(name_or_path, local_files_only=True)
     except (OSError, ValueError) as exc:
-        where = "folder" if Path(name_or_path).exists() else "model"
+        if Path(name_or_path).exists():
+            what = f"the folder {name_or_path!r} holds no loadable encoder (config.json and weights)"
+        else:
+            what = f"the encoder {name_or_path!r} is neither a local folder nor in the Hugging Face cache"
         raise ModelNotAvailableError(
-            f"the encoder {name_or_path!r} is not available offline ({where} has no loadable weights: {exc}). "
-            "Download it once while online into the Hugging Face cache, e.g. "
-            f"python -c \"from transformers import AutoModel; AutoModel.from_pretrained('{name_or_path}')\", "
-            f"or pass a local folder made with save_pretrained; '{MINILM}' works offline."
+            f"{what}, so it is not available offline. Download it once while online into the Hugging Face "
+            'cache, e.g. python -c "from transformers import AutoModel; '
+            f"AutoModel.from_pretrained('{name_or_path}')\", "
+            f"or pass a local folder made with save_pretrained; '{MINILM}' (bundled) works offline."
         ) from exc
     return _drop_pooler(model)
 
@@ -82,9 +89,14 @@ class Backbone:
 
     def mask(self, hidden: torch.Tensor, attention_mask: torch.Tensor | None) -> torch.Tensor | None:
         """The attention mask in the form the layers expect (None when nothing is padded)."""
-        from transformers.masking_utils import create_bidirectional_mask
+        return layer_mask(self.config, hidden, attention_mask)
 
-        return create_bidirectional_mask(config=self.config, inputs_embeds=hidden, attention_mask=attention_mask)
+
+def layer_mask(config, hidden: torch.Tensor, attention_mask: torch.Tensor | None) -> torch.Tensor | None:
+    """``attention_mask`` (N, length) of 0/1 as the layers of an encoder with ``config`` expect it."""
+    from transformers.masking_utils import create_bidirectional_mask
+
+    return create_bidirectional_mask(config=config, inputs_embeds=hidden, attention_mask=attention_mask)
 
 
 def run_layer(layer: nn.Module, hidden: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:

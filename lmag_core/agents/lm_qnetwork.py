@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from lmag_core.agents.lm_models import MINILM, Backbone, load_encoder, run_layer
+from lmag_core.agents.lm_models import MINILM, Backbone, layer_mask, load_encoder, run_layer
 
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean")
@@ -85,11 +85,15 @@ class LMQNetworkConfig:
         data = dict(data)
         version = data.pop("format_version", CONFIG_FORMAT_VERSION)
         if version != CONFIG_FORMAT_VERSION:
-            raise ValueError(f"config format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})")
+            raise ValueError(
+                f"config format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})"
+            )
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown LMQNetworkConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+            raise ValueError(
+                f"unknown LMQNetworkConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
         return cls(**data)
 
 
@@ -113,14 +117,17 @@ class FeatureCache:
         self._stores.clear()
         self.hits = self.misses = 0
 
-    def get(self, ids: np.ndarray, mask: np.ndarray,
-            compute: Callable[[np.ndarray], torch.Tensor]) -> torch.Tensor:
+    def get(
+        self, ids: np.ndarray, mask: np.ndarray, compute: Callable[[np.ndarray], torch.Tensor]
+    ) -> torch.Tensor:
         """Features of every row of ``ids``; ``compute(row_indices)`` fills the misses in one batch."""
         length = ids.shape[1]
         keyed = np.ascontiguousarray(np.concatenate([ids, mask], axis=1).astype(np.int32))
         keys = [row.tobytes() for row in keyed]
         if len(set(keys)) > self.capacity:
-            raise ValueError(f"a batch of {len(set(keys))} distinct states exceeds the cache size {self.capacity}")
+            raise ValueError(
+                f"a batch of {len(set(keys))} distinct states exceeds the cache size {self.capacity}"
+            )
         store = self._stores.get(length)
         slots = [None] * len(keys) if store is None else store.touch(keys)
         missing: dict[bytes, int] = {}
@@ -163,8 +170,9 @@ class _LRUStore:
                 slot = len(self.slots)
                 if slot >= self.data.shape[0]:
                     grown = min(self.capacity, 2 * self.data.shape[0])
-                    self.data = torch.cat([self.data, self.data.new_empty((grown - self.data.shape[0],
-                                                                           *self.data.shape[1:]))])
+                    self.data = torch.cat(
+                        [self.data, self.data.new_empty((grown - self.data.shape[0], *self.data.shape[1:]))]
+                    )
             else:
                 _, slot = self.slots.popitem(last=False)  # evict the least recently used
             self.slots[key] = slot
@@ -179,7 +187,9 @@ class LMQNetwork(nn.Module):
     ``encoder_model`` passes an already loaded Hugging Face encoder; otherwise ``config.encoder`` is loaded.
     """
 
-    def __init__(self, config: LMQNetworkConfig | None = None, encoder_model: nn.Module | None = None) -> None:
+    def __init__(
+        self, config: LMQNetworkConfig | None = None, encoder_model: nn.Module | None = None
+    ) -> None:
         super().__init__()
         self.config = config = config or LMQNetworkConfig()
         model = encoder_model if encoder_model is not None else load_encoder(config.encoder, seed=config.seed)
@@ -187,14 +197,15 @@ class LMQNetwork(nn.Module):
         self.backbone_config = model.config
         self.hidden_size = backbone.hidden_size
         self.vocab_size = backbone.vocab_size
-        self._mask = backbone.mask
         n = backbone.n_layers
         if config.mode == "top-k" and not 1 <= config.top_k <= n:
             raise ValueError(f"top_k must lie in 1..{n} for this {n}-layer encoder, got {config.top_k}")
         self.n_trainable_layers = {"full": n, "top-k": config.top_k, "frozen": 0}[config.mode]
         self.embeddings = backbone.embeddings
-        self.lower = nn.ModuleList(backbone.layers[: n - self.n_trainable_layers])  # frozen unless mode='full'
-        self.upper = nn.ModuleList(backbone.layers[n - self.n_trainable_layers:])  # always trained
+        self.lower = nn.ModuleList(
+            backbone.layers[: n - self.n_trainable_layers]
+        )  # frozen unless mode='full'
+        self.upper = nn.ModuleList(backbone.layers[n - self.n_trainable_layers :])  # always trained
         if not config.backbone_dropout:
             for module in (*self.embeddings.modules(), *self.lower.modules(), *self.upper.modules()):
                 if isinstance(module, nn.Dropout):
@@ -234,28 +245,31 @@ class LMQNetwork(nn.Module):
     # inputs ---------------------------------------------------------------------------------------------
     def _inputs(self, input_ids, attention_mask) -> tuple[torch.Tensor, torch.Tensor]:
         device = self.head[0].weight.device
-        ids = torch.as_tensor(np.asarray(input_ids) if not torch.is_tensor(input_ids) else input_ids,
-                              dtype=torch.long, device=device)
+        ids = torch.as_tensor(
+            np.asarray(input_ids) if not torch.is_tensor(input_ids) else input_ids,
+            dtype=torch.long,
+            device=device,
+        )
         if ids.dim() == 1:
             ids = ids[None]
         if attention_mask is None:
             mask = torch.ones_like(ids)
         else:
-            mask = torch.as_tensor(np.asarray(attention_mask) if not torch.is_tensor(attention_mask)
-                                   else attention_mask, dtype=torch.long, device=device).reshape(ids.shape)
+            mask = torch.as_tensor(
+                np.asarray(attention_mask) if not torch.is_tensor(attention_mask) else attention_mask,
+                dtype=torch.long,
+                device=device,
+            ).reshape(ids.shape)
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.vocab_size):
             raise ValueError(f"token ids must lie in 0..{self.vocab_size - 1} for this encoder")
-        if self.config.pooling == "flatten" and ids.shape[1] != self.config.seq_len:
-            raise ValueError(f"flatten pooling needs exactly {self.config.seq_len} tokens, got {ids.shape[1]}; "
-                             "use the compact encoder or pooling='cls'/'mean' for variable-length text")
         return ids, mask
 
     # forward paths --------------------------------------------------------------------------------------
     def _lower_forward(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         hidden = self.embeddings(ids)
-        layer_mask = self._mask(hidden, mask)
+        attention = layer_mask(self.backbone_config, hidden, mask)
         for layer in self.lower:
-            hidden = run_layer(layer, hidden, layer_mask)
+            hidden = run_layer(layer, hidden, attention)
         return hidden
 
     def features(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
@@ -279,20 +293,26 @@ class LMQNetwork(nn.Module):
         return self.cache.get(ids_np, mask_np, compute).to(ids.device)
 
     def q_from_features(self, features: torch.Tensor, attention_mask=None) -> torch.Tensor:
-        """Q-values (N, n_actions) from ``features`` (the output of ``features``): top layers, pooling, head."""
+        """Q-values (N, n_actions) from the output of ``features``: top layers, pooling, head."""
         hidden = features
-        mask = (torch.ones(hidden.shape[:2], dtype=torch.long, device=hidden.device) if attention_mask is None
-                else torch.as_tensor(attention_mask, device=hidden.device).reshape(hidden.shape[:2]))
+        mask = (
+            torch.ones(hidden.shape[:2], dtype=torch.long, device=hidden.device)
+            if attention_mask is None
+            else torch.as_tensor(attention_mask, device=hidden.device).reshape(hidden.shape[:2])
+        )
         if self.upper:
-            layer_mask = self._mask(hidden, mask)
+            attention = layer_mask(self.backbone_config, hidden, mask)
             for layer in self.upper:
-                hidden = run_layer(layer, hidden, layer_mask)
+                hidden = run_layer(layer, hidden, attention)
         return self.head(self._pool(hidden, mask))
 
     def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if self.config.pooling == "flatten":
             if hidden.shape[1] != self.config.seq_len:
-                raise ValueError(f"flatten pooling needs {self.config.seq_len} tokens, got {hidden.shape[1]}")
+                raise ValueError(
+                    f"flatten pooling needs exactly {self.config.seq_len} tokens, got {hidden.shape[1]}; "
+                    "use the compact encoder or pooling='cls'/'mean' for variable-length text"
+                )
             return hidden.reshape(hidden.shape[0], -1)
         if self.config.pooling == "cls":
             return hidden[:, 0]
@@ -302,6 +322,11 @@ class LMQNetwork(nn.Module):
     def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
         """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
         ids, mask = self._inputs(input_ids, attention_mask)
+        if self.config.pooling == "flatten" and ids.shape[1] != self.config.seq_len:  # fail before any work
+            raise ValueError(
+                f"flatten pooling needs exactly {self.config.seq_len} tokens, got {ids.shape[1]}; "
+                "use the compact encoder or pooling='cls'/'mean' for variable-length text"
+            )
         return self.q_from_features(self.features(ids, mask, use_cache=use_cache), mask)
 
     def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
@@ -309,10 +334,14 @@ class LMQNetwork(nn.Module):
 
     # targets and checkpoints ----------------------------------------------------------------------------
     def make_target(self) -> LMQNetwork:
-        """A target copy: separate trainable layers and head; shares the frozen part and cache (see module doc)."""
+        """A target copy: own trainable layers and head; shares the frozen part and cache (see module doc)."""
         memo: dict[int, object] = {}
         if self.frozen_cached:
-            memo = {id(self.embeddings): self.embeddings, id(self.lower): self.lower, id(self.cache): self.cache}
+            memo = {
+                id(self.embeddings): self.embeddings,
+                id(self.lower): self.lower,
+                id(self.cache): self.cache,
+            }
         target = copy.deepcopy(self, memo)
         target.load_state_dict(self.state_dict())
         return target
@@ -325,7 +354,9 @@ class LMQNetwork(nn.Module):
         directory.mkdir(parents=True, exist_ok=True)
         (directory / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
         self.backbone_config.save_pretrained(directory / BACKBONE_DIR)
-        save_file({k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, directory / WEIGHTS_FILE)
+        save_file(
+            {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, directory / WEIGHTS_FILE
+        )
         return directory
 
     @classmethod
@@ -345,8 +376,9 @@ class LMQNetwork(nn.Module):
         return net
 
 
-def make_online_and_target(config: LMQNetworkConfig | None = None,
-                           encoder_model: nn.Module | None = None) -> tuple[LMQNetwork, LMQNetwork]:
+def make_online_and_target(
+    config: LMQNetworkConfig | None = None, encoder_model: nn.Module | None = None
+) -> tuple[LMQNetwork, LMQNetwork]:
     """Online and target Q-networks for DQN: equal weights, no shared trainable parameter.
 
     Sync the target with ``target.load_state_dict(online.state_dict())``.

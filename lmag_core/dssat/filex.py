@@ -103,6 +103,7 @@ class RunControls:
     fertilizer_method: str = "AP001"  # broadcast, not incorporated
     fertilizer_depth_cm: float = 10
     irrigation_code: str = "IR001"  # furrow, mm
+    outputs: str = "parsed"  # "parsed": only the files the parser reads; "standard": DSSAT's usual set
 
 
 def _num(x: float, width: int = 5) -> str:
@@ -175,7 +176,10 @@ def write_filex(exp: Experiment, treatment: int, management: Management, control
     # Only what the parser reads: growth (PlantGro, PlantN, Weather), water (SoilWat, ET),
     # nitrogen (SoilNi) and the overview's growth-stage table.
     out += ["@N OUTPUTS     FNAME OVVEW SUMRY FROPT GROUT CAOUT WAOUT NIOUT MIOUT DIOUT VBOSE CHOUT OPOUT FMOPT"]
-    out += [_controls_line("OU", ["N", "Y", "N", "1", "Y", "N", "Y", "Y", "N", "N", "N", "N", "N", "A"])]
+    if controls.outputs == "standard":
+        out += [_controls_line("OU", ["N", "Y", "Y", "1", "Y", "Y", "Y", "Y", "Y", "Y", "Y", "Y", "Y", "A"])]
+    else:
+        out += [_controls_line("OU", ["N", "Y", "N", "1", "Y", "N", "Y", "Y", "N", "N", "N", "N", "N", "A"])]
     out += ["", "@  AUTOMATIC MANAGEMENT"]
     out += ["@N PLANTING    PFRST PLAST PH2OL PH2OU PH2OD PSTMX PSTMN"]
     out += [_controls_line("PL", [yyddd(controls.start), yyddd(controls.start), "40", "100", "30", "40", "10"])]

@@ -51,7 +51,7 @@ class DSSATRunner:
             self.close()
             raise
 
-    def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None) -> Season:
+    def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None, treatment: int = 1) -> Season:
         """Simulate one season from a FileX text; raises DSSATRunError with DSSAT's own message."""
         if not self.folder.exists():
             raise DSSATRunError("this DSSAT runner was closed; create a new environment")
@@ -62,7 +62,7 @@ class DSSATRunner:
         self.runs += 1
         try:
             proc = subprocess.run(
-                [str(self.exe), "C", FILEX_NAME, "1"],
+                [str(self.exe), "C", FILEX_NAME, str(treatment)],
                 cwd=self.folder,
                 env=env,
                 stdin=subprocess.DEVNULL,  # on an error DSSAT waits for <ENTER>; never let it hang

@@ -49,8 +49,13 @@ class Encoder(ABC):
 
     name: str
 
-    def __init__(self, variables: Sequence[str] = STATE_VARIABLES, numbers: str = "normalised",
-                 n_layers: int | None = None, tokenizer=None) -> None:
+    def __init__(
+        self,
+        variables: Sequence[str] = STATE_VARIABLES,
+        numbers: str = "normalised",
+        n_layers: int | None = None,
+        tokenizer=None,
+    ) -> None:
         if numbers not in NUMBER_FORMATS:
             raise ValueError(f"numbers must be one of {NUMBER_FORMATS}, got {numbers!r}")
         self.normaliser = Normaliser(variables, n_layers)
@@ -88,18 +93,27 @@ class CompactEncoder(Encoder):
 
     name = "compact"
 
-    def __init__(self, variables: Sequence[str] = STATE_VARIABLES, numbers: str = "normalised",
-                 n_layers: int | None = None, tokenizer=None) -> None:
+    def __init__(
+        self,
+        variables: Sequence[str] = STATE_VARIABLES,
+        numbers: str = "normalised",
+        n_layers: int | None = None,
+        tokenizer=None,
+    ) -> None:
         if numbers != "normalised":
-            raise ValueError("the compact encoder writes normalised integers only (one token each); "
-                             "use the descriptive encoder for physical numbers")
+            raise ValueError(
+                "the compact encoder writes normalised integers only (one token each); "
+                "use the descriptive encoder for physical numbers"
+            )
         super().__init__(variables, numbers, n_layers, tokenizer)
         self._table: IntegerTokenTable | None = None
 
     @property
     def table(self) -> IntegerTokenTable:
         if self._table is None:
-            self._table = default_token_table() if self._tokenizer is None else IntegerTokenTable(self._tokenizer)
+            self._table = (
+                default_token_table() if self._tokenizer is None else IntegerTokenTable(self._tokenizer)
+            )
         return self._table
 
     def encode(self, obs: Observation) -> str:
@@ -120,8 +134,13 @@ class DescriptiveEncoder(Encoder):
 
     name = "descriptive"
 
-    def __init__(self, variables: Sequence[str] = STATE_VARIABLES, numbers: str = "normalised",
-                 n_layers: int | None = None, tokenizer=None) -> None:
+    def __init__(
+        self,
+        variables: Sequence[str] = STATE_VARIABLES,
+        numbers: str = "normalised",
+        n_layers: int | None = None,
+        tokenizer=None,
+    ) -> None:
         super().__init__(variables, numbers, n_layers, tokenizer)
 
     def encode(self, obs: Observation) -> str:
@@ -151,8 +170,13 @@ class DescriptiveEncoder(Encoder):
 ENCODERS: dict[str, type[Encoder]] = {"compact": CompactEncoder, "descriptive": DescriptiveEncoder}
 
 
-def make_encoder(name: str, variables: Sequence[str] = STATE_VARIABLES, numbers: str = "normalised",
-                 n_layers: int | None = None, tokenizer=None) -> Encoder:
+def make_encoder(
+    name: str,
+    variables: Sequence[str] = STATE_VARIABLES,
+    numbers: str = "normalised",
+    n_layers: int | None = None,
+    tokenizer=None,
+) -> Encoder:
     """The encoder registered as ``name`` ('compact' or 'descriptive')."""
     try:
         cls = ENCODERS[name]

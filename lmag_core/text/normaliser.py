@@ -33,7 +33,9 @@ def n_layers_of(obs: Observation, names: Sequence[str] = STATE_VARIABLES) -> int
     return lengths.pop() if lengths else 0
 
 
-def flatten(obs: Observation, names: Sequence[str] = STATE_VARIABLES, n_layers: int | None = None) -> np.ndarray:
+def flatten(
+    obs: Observation, names: Sequence[str] = STATE_VARIABLES, n_layers: int | None = None
+) -> np.ndarray:
     """Physical values of ``names`` as one float64 vector in schema order, per-layer variables expanded.
 
     The order is that of ``flat_names(n_layers, names)``. ``n_layers`` defaults to the observation's own
@@ -103,7 +105,10 @@ class Normaliser:
     @property
     def clip_counts(self) -> dict[str, int]:
         """Clipped values (below low plus above high) per flattened value name since the last reset."""
-        return {n: int(lo + hi) for n, lo, hi in zip(self.flat_names, self._clipped_low, self._clipped_high, strict=True)}
+        return {
+            n: int(lo + hi)
+            for n, lo, hi in zip(self.flat_names, self._clipped_low, self._clipped_high, strict=True)
+        }
 
     @property
     def clip_counts_by_variable(self) -> dict[str, int]:
@@ -260,3 +265,19 @@ def clip_report(observations: Iterable[Observation], names: Sequence[str] = STAT
             )
         )
     return ClipReport(tuple(rows))
+
+
+def normalisation_table(names: Sequence[str] = STATE_VARIABLES) -> str:
+    """Markdown table of the normalisation (variable, description, unit, range, one step), from the schema."""
+    lines = [
+        "| variable | description | unit | range [low, high] | resolution (one step of 300) |",
+        "|---|---|---|---|---|",
+    ]
+    for name in names:
+        var = variable(name)
+        layers = " (per soil layer)" if var.per_layer else ""
+        description = var.description.split(":")[0]
+        lines.append(
+            f"| `{name}` | {description}{layers} | {var.unit} | [{var.low:g}, {var.high:g}] | {var.resolution:.4g} |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,162 @@
+"""Plotly figures of the lab: built empty once, then updated in place from lmag_core's tables.
+
+Every builder returns a ``go.FigureWidget`` (live in JupyterLab) unless ``widget=False`` (a plain
+``go.Figure`` for static notebook output); every ``update_*`` takes the figure and the data and
+changes traces in place, so a widget redraws without being recreated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS
+
+N_LABELS = [f"N {n:g}" for n in N_LEVELS]
+W_LABELS = [f"W {w:g}" for w in IRRIGATION_LEVELS]
+
+# (panel title, [(column of Season.frame(), trace name, secondary y)])
+GROWTH_PANELS: tuple[tuple[str, list[tuple[str, str, bool]]], ...] = (
+    ("Leaf area index (m²/m²)", [("xlai", "LAI", False)]),
+    ("Biomass and grain (kg/ha)", [("topwt", "biomass", False), ("grnwt", "grain", False)]),
+    ("Soil water (cm³/cm³) and stress (1 = none)",
+     [("sw_mean", "soil water (mean of layers)", False), ("swfac", "water stress factor", True),
+      ("nstres", "N stress factor", True)]),
+    ("Cumulative N (kg/ha) and water (mm)",
+     [("cumulative_n_kg_ha", "N applied", False), ("cumulative_irrigation_mm", "irrigation", False)]),
+)
+
+
+def _figure(fig: go.Figure, widget: bool) -> go.Figure:
+    return go.FigureWidget(fig) if widget else fig
+
+
+def growth_figure(widget: bool = True, height: int = 520) -> go.Figure:
+    """Four panels of a season: LAI; biomass and grain; soil water and stresses; cumulative N and water."""
+    fig = make_subplots(rows=2, cols=2, subplot_titles=[p[0] for p in GROWTH_PANELS], horizontal_spacing=0.1,
+                        vertical_spacing=0.14, specs=[[{}, {}], [{"secondary_y": True}, {}]])
+    for k, (_, traces) in enumerate(GROWTH_PANELS):
+        row, col = divmod(k, 2)
+        for column, name, secondary in traces:
+            fig.add_trace(go.Scatter(x=[], y=[], mode="lines", name=name, meta=column),
+                          row=row + 1, col=col + 1, **({"secondary_y": secondary} if k == 2 else {}))
+    fig.update_yaxes(range=[0, 1.05], secondary_y=True, row=2, col=1)
+    fig.update_xaxes(title_text="day of the season", row=2)
+    fig.update_layout(height=height, margin=dict(l=50, r=20, t=40, b=40), legend=dict(orientation="h", y=-0.15))
+    return _figure(fig, widget)
+
+
+def update_growth(fig: go.Figure, frame: pd.DataFrame, marker_day: int | None = None) -> None:
+    """Fill the growth panels from ``Season.frame()``; a dotted line marks ``marker_day``."""
+    with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
+        for trace in fig.data:
+            trace.x = frame["day"].to_numpy()
+            trace.y = frame[trace.meta].to_numpy() if trace.meta in frame else []
+        fig.layout.shapes = ()
+        if marker_day is not None:
+            for k in range(4):
+                fig.add_vline(x=marker_day, line_dash="dot", line_color="grey", row=k // 2 + 1, col=k % 2 + 1)
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def q_grid(q_values: Sequence[float]) -> np.ndarray:
+    """The 25 Q-values as a 5×5 grid: rows N levels (0..160 kg/ha), columns irrigation levels (0..24 mm).
+
+    Action a applies N = 40·(a mod 5) and W = 6·(a div 5), so grid[i, j] = q[5·j + i].
+    """
+    q = np.asarray(q_values, dtype=np.float64).reshape(5, 5)  # q[j, i]: j irrigation index, i N index
+    return q.T
+
+
+def q_heatmap(widget: bool = True, height: int = 330) -> go.Figure:
+    """An empty 5×5 Q-value heatmap with a marker trace for the greedy (★) and the taken (○) action."""
+    fig = go.Figure(
+        [
+            go.Heatmap(z=np.full((5, 5), np.nan), x=W_LABELS, y=N_LABELS, colorscale="Viridis",
+                       colorbar=dict(title="Q"), hovertemplate="%{y} kg/ha, %{x} mm: Q=%{z:.3f}<extra></extra>"),
+            go.Scatter(x=[], y=[], mode="markers+text", name="greedy", text=[], textposition="middle center",
+                       marker=dict(symbol="star", size=20, color="white", line=dict(color="black", width=1.5))),
+            go.Scatter(x=[], y=[], mode="markers", name="taken",
+                       marker=dict(symbol="circle-open", size=30, color="red", line=dict(width=3))),
+        ]
+    )
+    fig.update_layout(title="Q-values (rows: N kg/ha, columns: irrigation mm)", height=height,
+                      margin=dict(l=60, r=20, t=40, b=40), showlegend=False)
+    fig.update_xaxes(type="category", title_text="irrigation (mm)")
+    fig.update_yaxes(type="category", title_text="nitrogen (kg N/ha)")
+    return _figure(fig, widget)
+
+
+def update_q_heatmap(fig: go.Figure, q_values: Sequence[float] | None, taken_action: int | None = None) -> None:
+    """Show ``q_values`` (None: blank), a star on the greedy action and a ring on ``taken_action``."""
+    with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
+        if q_values is None:
+            fig.data[0].z = np.full((5, 5), np.nan)
+            fig.data[1].x, fig.data[1].y = [], []
+        else:
+            grid = q_grid(q_values)
+            fig.data[0].z = grid
+            i, j = np.unravel_index(int(np.nanargmax(grid)), grid.shape)
+            fig.data[1].x, fig.data[1].y = [W_LABELS[j]], [N_LABELS[i]]
+        if taken_action is None:
+            fig.data[2].x, fig.data[2].y = [], []
+        else:
+            fig.data[2].x, fig.data[2].y = [W_LABELS[taken_action // 5]], [N_LABELS[taken_action % 5]]
+
+
+def training_figure(widget: bool = True, height: int = 480) -> go.Figure:
+    """Cumulative reward per episode (the paper's Figure 2), exploration ε and yield per episode."""
+    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.07,
+                        subplot_titles=["Cumulative reward per episode", "Exploration ε", "Grain yield (kg/ha)"])
+    fig.add_trace(go.Scatter(x=[], y=[], mode="lines+markers", name="return"), row=1, col=1)
+    fig.add_trace(go.Scatter(x=[], y=[], mode="lines", name="ε"), row=2, col=1)
+    fig.add_trace(go.Scatter(x=[], y=[], mode="lines+markers", name="yield"), row=3, col=1)
+    fig.update_xaxes(title_text="episode", row=3, col=1)
+    fig.update_layout(height=height, margin=dict(l=60, r=20, t=40, b=40), showlegend=False)
+    return _figure(fig, widget)
+
+
+def update_training(fig: go.Figure, log: pd.DataFrame) -> None:
+    """Fill the training panels from a log table with columns episode, return, epsilon, yield_kg_ha."""
+    with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
+        for trace, column in zip(fig.data, ("return", "epsilon", "yield_kg_ha"), strict=True):
+            trace.x = log["episode"].to_numpy() if "episode" in log else []
+            trace.y = log[column].to_numpy() if column in log else []
+
+
+def comparison_bars(table: pd.DataFrame, metric: str = "RF1", widget: bool = True, height: int = 360) -> go.Figure:
+    """Bars of one column of the policy table per policy."""
+    fig = go.Figure([go.Bar(x=[], y=[], text=[], textposition="outside")])
+    fig.update_layout(height=height, margin=dict(l=60, r=20, t=40, b=80))
+    fig = _figure(fig, widget)
+    if len(table):
+        update_comparison_bars(fig, table, metric)
+    return fig
+
+
+def update_comparison_bars(fig: go.Figure, table: pd.DataFrame, metric: str) -> None:
+    values = table[metric].to_numpy(dtype=float)
+    with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
+        fig.data[0].x = table["policy"].astype(str).to_numpy()
+        fig.data[0].y = values
+        fig.data[0].text = [f"{v:,.0f}" for v in values]
+        fig.layout.title = f"{metric} by policy"
+
+
+def season_figure(frame: pd.DataFrame, title: str = "") -> go.Figure:
+    """A static growth figure of a whole season (for notebook output)."""
+    fig = growth_figure(widget=False)
+    update_growth(fig, frame)
+    fig.update_layout(title=title)
+    return fig

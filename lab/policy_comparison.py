@@ -1,0 +1,107 @@
+"""PolicyComparison: the paper's table (N, irrigation, yield, RF1–RF5) for chosen policies, with a bar chart.
+
+Scores come from ``lmag_core.evaluation`` when it exists, else from ``lmag_core.season.score_policies``
+(whole seasons, mean over seeds). ``on_run()`` computes; ``table`` holds the result.
+"""
+
+from __future__ import annotations
+
+import html
+from collections.abc import Mapping
+from typing import Any
+
+import ipywidgets as W
+import pandas as pd
+
+from lmag_core import LmagError, available_baselines, available_sites
+from lmag_core.season import score_policies
+
+from . import plots
+
+METRICS = ("RF1", "RF2", "RF3", "RF4", "RF5", "n_kg_ha", "irrigation_mm", "yield_kg_ha")
+HEADERS = {"n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)"}
+
+
+def evaluate(policies: Mapping[str, Any], site: str, seeds: list[int], weather: str | None = None) -> pd.DataFrame:
+    """The table of ``policies`` on ``site``; one row per policy, columns policy, N, irrigation, yield, RF1–RF5."""
+    try:
+        from lmag_core import evaluation
+    except ImportError:
+        evaluation = None
+    if evaluation is not None and hasattr(evaluation, "paper_table"):
+        return evaluation.paper_table(policies, site=site, seeds=seeds, weather=weather)
+    return score_policies(policies, site=site, weather=weather, seeds=seeds)
+
+
+def styled(table: pd.DataFrame) -> str:
+    """HTML of the table with the paper's headers, the best value of each column in bold."""
+    shown = table.rename(columns=HEADERS).set_index("policy")
+    best = {c: (shown[c].min() if c in (HEADERS["n_kg_ha"], HEADERS["irrigation_mm"]) else shown[c].max())
+            for c in shown.columns if pd.api.types.is_numeric_dtype(shown[c])}
+
+    def cell(column, value):
+        text = f"{value:,.0f}" if abs(value) >= 100 or column in HEADERS.values() else f"{value:,.1f}"
+        return f"<b>{text}</b>" if column in best and value == best[column] else text
+
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in ["policy", *shown.columns])
+    rows = "".join(
+        "<tr><td>" + html.escape(str(name)) + "</td>"
+        + "".join(f"<td style='text-align:right'>{cell(c, row[c])}</td>" for c in shown.columns) + "</tr>"
+        for name, row in shown.iterrows()
+    )
+    return f"<table class='lmag-table'><tr>{head}</tr>{rows}</table>"
+
+
+class PolicyComparison:
+    """Choose policies, a site and seeds; Run scores them; a dropdown picks the charted column.
+
+    ``agents`` adds trained agents (label → anything ``lmag_core.season.as_policy`` accepts) to the baselines.
+    """
+
+    def __init__(self, site: str = "florida", agents: Mapping[str, Any] | None = None,
+                 policies: list[str] | None = None, seeds: tuple[int, ...] = (0,), weather: str | None = None):
+        self.agents = dict(agents or {})
+        options = [*self.agents, *available_baselines()]
+        chosen = policies or [p for p in options if p in ("florida-guideline", "null")] or options[:2]
+        self.site = W.Dropdown(options=available_sites(), value=site, description="Site")
+        self.weather = weather
+        self.policies = W.SelectMultiple(options=options, value=tuple(chosen), description="Policies", rows=6)
+        self.seeds = W.Text(value=", ".join(str(s) for s in seeds), description="Seeds")
+        self.metric = W.Dropdown(options=list(METRICS), value="RF1", description="Chart")
+        self.run_button = W.Button(description="Run", icon="play", button_style="primary")
+        self.run_button.on_click(lambda _: self.on_run())
+        self.metric.observe(lambda change: self.on_metric(change["new"]), names="value")
+        self.status = W.HTML()
+        self.table_html = W.HTML()
+        self.table = pd.DataFrame()
+        self.chart = plots.comparison_bars(self.table)
+        self.widget = W.VBox([W.HBox([W.VBox([self.site, self.seeds, self.metric, self.run_button]), self.policies]),
+                              self.status, self.table_html, self.chart])
+
+    def on_run(self) -> pd.DataFrame:
+        """Score the selected policies and show the table and chart."""
+        try:
+            seeds = [int(s) for s in self.seeds.value.replace(",", " ").split()]
+            if not seeds:
+                raise ValueError("give at least one seed, e.g. 0, 1, 2")
+            if not self.policies.value:
+                raise ValueError("select at least one policy")
+            specs = {label: self.agents.get(label, label) for label in self.policies.value}
+            self.status.value = "Running…"
+            self.table = evaluate(specs, self.site.value, seeds, self.weather)
+        except (LmagError, ValueError, KeyError, OSError) as exc:
+            self.status.value = f"<span style='color:#b00020'><b>{type(exc).__name__}:</b> {html.escape(str(exc))}</span>"
+            return self.table
+        self.status.value = f"{len(self.table)} policies on {self.site.value}, mean of {len(seeds)} season(s)"
+        self.table_html.value = styled(self.table)
+        plots.update_comparison_bars(self.chart, self.table, self.metric.value)
+        return self.table
+
+    def on_metric(self, metric: str) -> None:
+        if len(self.table):
+            plots.update_comparison_bars(self.chart, self.table, metric)
+
+    def _ipython_display_(self):
+        from IPython.display import display
+
+        display(self.widget)

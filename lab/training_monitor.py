@@ -1,0 +1,219 @@
+"""TrainingMonitor: the cumulative reward per episode (the paper's Figure 2), ε and yield, live from a run's log.
+
+The monitor reads a run's per-episode log (JSON lines or CSV, as ``lmag_core.training`` writes it) and
+redraws whenever it grows. Start runs training in a background thread, so the kernel stays free; Stop asks
+the run to stop after the current episode; Open shows the log of an existing run.
+
+Training itself is a callable ``trainer(log_path, should_stop) -> Any`` (see :func:`lmag_trainer`, which
+wraps ``lmag_core.training``); any other callable with that signature works too, e.g. in a test.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import ipywidgets as W
+import pandas as pd
+
+from . import plots
+
+# Column names the monitor plots, and the names a log may use for them.
+COLUMN_ALIASES = {
+    "episode": ("episode", "ep", "episode_index"),
+    "return": ("return", "episode_return", "cumulative_reward", "reward", "total_reward"),
+    "epsilon": ("epsilon", "eps", "exploration"),
+    "yield_kg_ha": ("yield_kg_ha", "grain_yield_kg_ha", "yield"),
+}
+
+Trainer = Callable[[Path, Callable[[], bool]], Any]
+
+
+def read_log(path: str | Path) -> pd.DataFrame:
+    """A run's per-episode log as a table with (at least) the columns episode, return, epsilon, yield_kg_ha.
+
+    A missing or still empty file gives an empty table; a half-written last line is skipped.
+    """
+    path = Path(path)
+    if path.is_dir():
+        found = sorted([*path.glob("*.jsonl"), *path.glob("*.csv")])
+        if not found:
+            return _normalise(pd.DataFrame())
+        path = found[0]
+    if not path.is_file() or path.stat().st_size == 0:
+        return _normalise(pd.DataFrame())
+    if path.suffix == ".csv":
+        try:
+            frame = pd.read_csv(path)
+        except pd.errors.EmptyDataError:
+            frame = pd.DataFrame()
+    else:
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # the line being written right now
+        frame = pd.json_normalize(rows) if rows else pd.DataFrame()
+    return _normalise(frame)
+
+
+def _normalise(frame: pd.DataFrame) -> pd.DataFrame:
+    frame = frame.copy()
+    for column, aliases in COLUMN_ALIASES.items():
+        if column not in frame:
+            source = next((a for a in aliases if a in frame), None)
+            if source is None:
+                source = next((c for c in frame.columns if c.split("/")[-1] in aliases), None)  # e.g. charts/epsilon
+            frame[column] = frame[source] if source is not None else pd.Series(dtype=float)
+    if frame["episode"].isna().all() and len(frame):
+        frame["episode"] = range(1, len(frame) + 1)
+    return frame
+
+
+def lmag_trainer(**config: Any) -> Trainer:
+    """A trainer that runs ``lmag_core.training`` with ``config`` (site, reward, agent, mode, episodes, ...)."""
+    from lmag_core import training  # raises ImportError until lmag_core.training exists
+
+    def run(log_path: Path, should_stop: Callable[[], bool]) -> Any:
+        return training.train(log_path=log_path, should_stop=should_stop, **config)
+
+    return run
+
+
+class TrainingMonitor:
+    """Live training curves; see the module docstring.
+
+    ``log_path``: the run's log file (or run folder) to show; ``trainer``: what Start runs (None: the
+    Start button is disabled and the monitor only reads logs). ``poll_s``: seconds between redraws.
+    """
+
+    def __init__(self, log_path: str | Path | None = None, trainer: Trainer | None = None, poll_s: float = 1.0):
+        self.trainer = trainer
+        self.poll_s = float(poll_s)
+        self.log_path: Path | None = Path(log_path) if log_path else None
+        self.log = read_log(self.log_path) if self.log_path else _normalise(pd.DataFrame())
+        self.result: Any = None
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._poller: threading.Thread | None = None
+
+        self.path_text = W.Text(value=str(self.log_path or ""), placeholder="runs/<run>/log.jsonl",
+                                description="Log", layout=W.Layout(width="460px"))
+        self.open_button = W.Button(description="Open", icon="folder-open")
+        self.start_button = W.Button(description="Start", icon="play", button_style="success",
+                                     disabled=trainer is None)
+        self.stop_button = W.Button(description="Stop", icon="stop", button_style="danger", disabled=True)
+        self.open_button.on_click(lambda _: self.on_open())
+        self.start_button.on_click(lambda _: self.on_start())
+        self.stop_button.on_click(lambda _: self.on_stop())
+        self.status = W.HTML()
+        self.figure = plots.training_figure()
+        self.widget = W.VBox([W.HBox([self.path_text, self.open_button, self.start_button, self.stop_button]),
+                              self.status, self.figure])
+        self.refresh()
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def episodes(self) -> int:
+        return len(self.log)
+
+    # -- handlers -----------------------------------------------------------------------------
+    def on_open(self, path: str | Path | None = None) -> pd.DataFrame:
+        """Show the log at ``path`` (default: the path in the text box)."""
+        if path is not None:
+            self.path_text.value = str(path)
+        self.log_path = Path(self.path_text.value).expanduser() if self.path_text.value.strip() else None
+        if self.log_path is None or not self.log_path.exists():
+            self.status.value = f"<span style='color:#b00020'>No log at {html.escape(self.path_text.value)!s}</span>"
+            return self.log
+        return self.refresh()
+
+    def on_start(self) -> None:
+        """Run the trainer in a background thread, writing to the log path; redraws while it runs."""
+        if self.running or self.trainer is None:
+            return
+        if self.log_path is None:
+            self.log_path = Path(self.path_text.value or "runs/monitor/log.jsonl")
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.path_text.value = str(self.log_path)
+        self._stop.clear()
+        self.result = self.error = None
+        self._thread = threading.Thread(target=self._train, name="lmag-training", daemon=True)
+        self._thread.start()
+        self._poller = threading.Thread(target=self._poll, name="lmag-training-monitor", daemon=True)
+        self._poller.start()
+        self.start_button.disabled, self.stop_button.disabled = True, False
+        self.status.value = "Training…"
+
+    def on_stop(self) -> None:
+        """Ask the run to stop after the current episode."""
+        self._stop.set()
+        self.status.value = "Stopping after this episode…"
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the run ends (for notebooks and tests); True if it ended. Then redraw once more."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        if self._poller is not None and not self.running:
+            self._poller.join(timeout)
+        self.refresh()
+        return not self.running
+
+    def refresh(self) -> pd.DataFrame:
+        """Re-read the log and redraw."""
+        if self.log_path is not None:
+            self.log = read_log(self.log_path)
+        plots.update_training(self.figure, self.log)
+        if not self.running:
+            self._show_status()
+        return self.log
+
+    # -- internals ----------------------------------------------------------------------------
+    def _train(self) -> None:
+        try:
+            self.result = self.trainer(self.log_path, self._stop.is_set)
+        except BaseException as exc:  # shown in the status line, not lost in the thread
+            self.error = exc
+
+    def _poll(self) -> None:
+        seen = -1
+        while True:
+            alive = self.running
+            size = self.log_path.stat().st_size if self.log_path.exists() else 0
+            if size != seen:
+                seen = size
+                self.log = read_log(self.log_path)
+                plots.update_training(self.figure, self.log)
+                self.status.value = f"Training… {len(self.log)} episodes logged"
+            if not alive:
+                break
+            time.sleep(self.poll_s)
+        self.start_button.disabled, self.stop_button.disabled = self.trainer is None, True
+        self._show_status()
+
+    def _show_status(self) -> None:
+        if self.error is not None:
+            self.status.value = (f"<span style='color:#b00020'><b>Training failed:</b> "
+                                 f"{html.escape(type(self.error).__name__)}: {html.escape(str(self.error))}</span>")
+        elif len(self.log):
+            last = self.log.iloc[-1]
+            self.status.value = (f"{len(self.log)} episodes; last return {float(last['return']):,.1f}"
+                                 + ("" if pd.isna(last["yield_kg_ha"]) else f", yield {float(last['yield_kg_ha']):,.0f} kg/ha"))
+        else:
+            self.status.value = "No episodes logged yet."
+
+    def _ipython_display_(self):
+        from IPython.display import display
+
+        display(self.widget)

@@ -1,0 +1,190 @@
+"""Deep Q-learning (Mnih et al. 2015): every hyperparameter in :class:`DQNConfig`, one update in :class:`DQN`.
+
+Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512, γ 0.99, an update every
+16 environment steps, a hard target copy every 128 steps, Adam lr 1e-5, MSE loss with every gradient
+clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
+times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
+target copy every 120). Options beyond the paper: Double DQN, Huber loss, soft target updates (``tau``).
+
+The config is data: ``to_json``/``from_json`` round-trip it with a version stamp; unknown keys raise.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from lmag_core.agents.replay import ReplaySamples
+
+CONFIG_FORMAT_VERSION = 1
+LOSSES = ("mse", "huber")
+LM_MODES = ("full", "top-k", "frozen")
+
+# The traditional (MLP) agent's reference values, applied by DQNConfig.for_agent("mlp").
+MLP_OVERRIDES = {"agent": "mlp", "batch_size": 1024, "train_frequency": 4, "target_network_frequency": 120}
+
+
+@dataclass
+class DQNConfig:
+    """A training run: environment, agent and DQN hyperparameters (defaults: the paper's LM reference code)."""
+
+    # environment
+    site: str = "florida-1982"  # site name (lmag_core.sites): florida, florida-1982, zaragoza-1995
+    weather: str | None = None  # None: the site's default; 'fixed', 'historical' or 'generated'
+    reward: str = "RF1"  # training reward: a preset RF1..RF5 or weights 'w1,w2,w3[,w4]'
+    env_mode: str = "all"  # 'all', 'fertilization' (irrigation by baseline) or 'irrigation' (N by baseline)
+    max_episode_steps: int | None = None  # truncate seasons after this many days (tests); None: to harvest
+    # agent
+    agent: str = "lm"  # 'lm' (language model reading compact text) or 'mlp' (the traditional agent)
+    mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
+    lm_encoder: str = "all-MiniLM-L6-v2"  # LM encoder name or folder (lmag_core.agents.lm_models)
+    lm_mode: str = "full"  # 'full' fine-tuning (paper), 'top-k' layers, or 'frozen' encoder
+    lm_top_k: int = 1  # trainable top layers in 'top-k' mode
+    lm_pooling: str = "flatten"  # 'flatten' (paper), 'cls' or 'mean'
+    lm_hidden_sizes: tuple[int, ...] = (512, 256)  # LM head layers (paper: 512, 256)
+    # run
+    episodes: int = 300  # training seasons
+    seed: int = 0  # seeds networks, exploration, replay sampling and the environments
+    n_envs: int = 1  # parallel environments (>1: subprocess workers, AsyncVectorEnv)
+    torch_threads: int | None = None  # torch.set_num_threads in the learner; None leaves torch's default
+    # DQN
+    buffer_size: int = 100_000  # replay capacity (transitions)
+    batch_size: int = 512  # transitions per update
+    gamma: float = 0.99  # discount factor
+    learning_rate: float = 1e-5  # Adam step size
+    train_frequency: int = 16  # environment steps between updates
+    learning_starts: int | None = None  # transitions stored before the first update; None: batch_size
+    target_network_frequency: int = 128  # environment steps between target updates
+    tau: float = 1.0  # target update rate: 1.0 hard copy (paper); <1 soft (Polyak) update
+    loss: str = "mse"  # 'mse' (paper) or 'huber'
+    grad_clamp: float | None = 1.0  # clamp every gradient element to [-c, c] (paper: 1); None: off
+    double_dqn: bool = False  # Double DQN targets (online argmax, target value)
+    epsilon_start: float = 1.0  # exploration rate of the first episode
+    epsilon_decay: float = 0.994  # ε multiplied by this after each episode
+    epsilon_min: float = 0.01  # floor of ε
+    terminal_repeats: int = 8  # times the terminal transition is stored (paper: 8)
+    reward_scale: float = 1.0  # rewards are multiplied by this before learning (logs keep $/ha)
+    # logging and checkpoints
+    checkpoint_every: int = 10  # episodes between 'latest' checkpoints (also at the end)
+    eval_every: int = 0  # episodes between greedy evaluations (0: none; 'best' then tracks training returns)
+    eval_episodes: int = 1  # seasons per greedy evaluation
+    eval_seed: int = 10_000  # seed of the greedy evaluation seasons
+    extra: dict = field(default_factory=dict)  # free-form notes stored with the run (not used by training)
+
+    def __post_init__(self) -> None:
+        self.mlp_hidden_sizes = tuple(int(h) for h in self.mlp_hidden_sizes)
+        self.lm_hidden_sizes = tuple(int(h) for h in self.lm_hidden_sizes)
+        if self.agent not in ("lm", "mlp"):
+            raise ValueError(f"agent must be 'lm' or 'mlp', not {self.agent!r}")
+        if self.lm_mode not in LM_MODES:
+            raise ValueError(f"lm_mode must be one of {LM_MODES}, not {self.lm_mode!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, not {self.loss!r}")
+        for name in ("episodes", "n_envs", "buffer_size", "batch_size", "train_frequency",
+                     "target_network_frequency", "terminal_repeats", "checkpoint_every", "eval_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
+        if not 0.0 <= self.epsilon_min <= self.epsilon_start <= 1.0:
+            raise ValueError("need 0 <= epsilon_min <= epsilon_start <= 1")
+        if not 0.0 < self.epsilon_decay <= 1.0:
+            raise ValueError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+
+    @classmethod
+    def for_agent(cls, agent: str, **overrides) -> DQNConfig:
+        """The reference values of ``agent`` ('lm' or 'mlp'), then ``overrides``."""
+        base = dict(MLP_OVERRIDES) if agent == "mlp" else {"agent": agent}
+        return cls(**{**base, **overrides})
+
+    @property
+    def min_transitions(self) -> int:
+        return self.batch_size if self.learning_starts is None else self.learning_starts
+
+    def epsilon(self, episodes_done: int) -> float:
+        """ε of the episode that starts after ``episodes_done`` finished ones."""
+        return max(self.epsilon_min, self.epsilon_start * self.epsilon_decay ** episodes_done)
+
+    def replace(self, **changes) -> DQNConfig:
+        return replace(self, **changes)
+
+    # configuration as data --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"format_version": CONFIG_FORMAT_VERSION, **asdict(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DQNConfig:
+        data = dict(data)
+        version = data.pop("format_version", CONFIG_FORMAT_VERSION)
+        if version != CONFIG_FORMAT_VERSION:
+            raise ValueError(f"DQNConfig format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown DQNConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**data)
+
+    def to_json(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> DQNConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+class DQN:
+    """The learner: online network (the agent's), a separate target network, Adam, TD updates."""
+
+    def __init__(self, agent, config: DQNConfig) -> None:
+        self.agent, self.config = agent, config
+        self.q_network = agent.network
+        self.target_network = agent.make_target()
+        self.optimizer = torch.optim.Adam(agent.trainable_parameters(), lr=config.learning_rate)
+        self.updates = 0
+
+    def td_target(self, samples: ReplaySamples) -> torch.Tensor:
+        c = self.config
+        with torch.no_grad():
+            next_q = self.agent.q_of(self.target_network, samples.next_observations)
+            if c.double_dqn:
+                best = self.agent.q_of(self.q_network, samples.next_observations).argmax(dim=1, keepdim=True)
+                next_value = next_q.gather(1, best).squeeze(1)
+            else:
+                next_value = next_q.max(dim=1).values
+            rewards = samples.rewards * c.reward_scale
+            return rewards + c.gamma * next_value * (1.0 - samples.dones)
+
+    def update(self, samples: ReplaySamples) -> dict[str, float]:
+        """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""
+        c = self.config
+        target = self.td_target(samples)
+        q = self.agent.q_of(self.q_network, samples.observations).gather(1, samples.actions[:, None]).squeeze(1)
+        loss = F.mse_loss(q, target) if c.loss == "mse" else F.smooth_l1_loss(q, target)
+        self.optimizer.zero_grad()
+        loss.backward()
+        if c.grad_clamp is not None:
+            for p in self.agent.trainable_parameters():
+                if p.grad is not None:
+                    p.grad.clamp_(-c.grad_clamp, c.grad_clamp)
+        self.optimizer.step()
+        self.updates += 1
+        return {"loss": float(loss), "q": float(q.mean())}
+
+    def sync_target(self) -> None:
+        """Hard copy (tau=1, the paper) or Polyak average of the online weights into the target network."""
+        if self.config.tau >= 1.0:
+            self.target_network.load_state_dict(self.q_network.state_dict())
+            return
+        online = self.q_network.state_dict()
+        with torch.no_grad():
+            for name, value in self.target_network.state_dict().items():
+                if value.is_floating_point():
+                    value.lerp_(online[name], self.config.tau)

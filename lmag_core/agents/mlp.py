@@ -1,0 +1,69 @@
+"""The paper's traditional agent: an MLP Q-network on normalised state values.
+
+Inputs are the flattened state (``lmag_core.variables.flat_names``: 25 values for Florida's 9 soil layers,
+23 for Zaragoza's 7) mapped affinely with each variable's schema range: ``(x - low) / (high - low)``, so a
+value inside its range lies in [0, 1]. Nothing is clipped (a value beyond its range stays informative).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from lmag_core.text.normaliser import flatten
+from lmag_core.variables import STATE_VARIABLES, variable
+
+
+class StateScaler:
+    """Maps observation dicts onto float32 vectors in schema order, scaled by the schema ranges."""
+
+    def __init__(self, n_layers: int, names: Sequence[str] = STATE_VARIABLES) -> None:
+        self.names, self.n_layers = tuple(names), int(n_layers)
+        lows, highs = [], []
+        for name in self.names:
+            var = variable(name)
+            repeat = self.n_layers if var.per_layer else 1
+            lows += [var.low] * repeat
+            highs += [var.high] * repeat
+        self.low = np.asarray(lows, dtype=np.float64)
+        self.span = np.asarray(highs, dtype=np.float64) - self.low
+
+    @property
+    def size(self) -> int:
+        return len(self.low)
+
+    def __call__(self, obs) -> np.ndarray:
+        return ((flatten(obs, self.names, self.n_layers) - self.low) / self.span).astype(np.float32)
+
+
+class MLPQNetwork(nn.Module):
+    """Q(s, ·): ``n_inputs -> hidden_sizes (ReLU) -> n_actions``; the paper uses three layers of 256."""
+
+    def __init__(self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25,
+                 seed: int = 0) -> None:
+        super().__init__()
+        self.n_inputs, self.hidden_sizes, self.n_actions = int(n_inputs), tuple(int(h) for h in hidden_sizes), n_actions
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            layers: list[nn.Module] = []
+            width = self.n_inputs
+            for size in self.hidden_sizes:
+                layers += [nn.Linear(width, size), nn.ReLU()]
+                width = size
+            layers.append(nn.Linear(width, n_actions))
+            self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def make_online_and_target(n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25,
+                           seed: int = 0) -> tuple[MLPQNetwork, MLPQNetwork]:
+    """Two separate MLP Q-networks with equal weights (sync later with ``load_state_dict``)."""
+    online = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)
+    target = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)
+    target.load_state_dict(online.state_dict())
+    return online, target

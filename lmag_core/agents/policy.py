@@ -1,0 +1,254 @@
+"""Agents behind one interface, and loading any policy (agent folder, run folder or baseline name).
+
+Every agent has ``action_format = "discrete"`` and:
+
+* ``act(obs) -> int``: the greedy action of one observation dict;
+* ``q_values(obs) -> np.ndarray``: the 25 Q-values;
+* ``reset()``: called at the start of a season (agents are stateless; kept for the baselines' interface);
+* ``save(directory)`` / ``Agent.load(directory)``: ``agent.json`` plus safetensors weights, no pickles.
+
+For training, an agent also turns observations into fixed-size states (``preprocess``: scaled floats for
+``mlp``, compact-text token ids for ``lm``), evaluates a network on a batch of states (``q_of``) and builds
+its target network (``make_target``, a separate instance; see ``lmag_core.agents.lm_qnetwork`` for what an LM
+target shares). The baselines' :class:`~lmag_core.baselines.RulePolicy` fits ``act``/``reset`` too (with
+``action_format = "amounts"``), so evaluation treats all of them alike.
+"""
+
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from lmag_core.agents.mlp import MLPQNetwork, StateScaler
+from lmag_core.variables import STATE_VARIABLES, flat_names
+
+AGENT_FILE = "agent.json"
+MLP_WEIGHTS = "model.safetensors"
+LM_DIR = "lm"
+AGENT_FORMAT_VERSION = 1
+AGENT_KINDS = ("mlp", "lm")
+
+
+def split_batch(observations: dict) -> list[dict]:
+    """A vector env's batched observation dict -> one observation dict per env."""
+    n = len(next(iter(observations.values())))
+    return [{k: v[i] for k, v in observations.items()} for i in range(n)]
+
+
+class Agent(ABC):
+    """A Q-network agent; see the module docstring for the interface."""
+
+    kind: str
+    action_format = "discrete"
+    state_dtype: np.dtype
+    network: nn.Module
+
+    def __init__(self, n_layers: int) -> None:
+        self.n_layers = int(n_layers)
+        self.state_names = flat_names(self.n_layers, STATE_VARIABLES)
+
+    # states and Q-values ----------------------------------------------------------------------------
+    @abstractmethod
+    def preprocess_batch(self, observations: Sequence[dict]) -> np.ndarray:
+        """States (N, state_size) of observation dicts."""
+
+    def preprocess(self, obs: dict) -> np.ndarray:
+        return self.preprocess_batch([obs])[0]
+
+    @abstractmethod
+    def q_of(self, network: nn.Module, states: torch.Tensor) -> torch.Tensor:
+        """Q-values (N, 25) of ``network`` (the online or the target one) on preprocessed states."""
+
+    @abstractmethod
+    def make_target(self) -> nn.Module:
+        """A separate target network with the online network's weights."""
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.network.parameters() if p.requires_grad]
+
+    @property
+    @abstractmethod
+    def state_size(self) -> int:
+        """Length of a preprocessed state."""
+
+    def q_values_batch(self, states: np.ndarray) -> np.ndarray:
+        self.network.eval()
+        with torch.no_grad():
+            q = self.q_of(self.network, torch.from_numpy(np.asarray(states)))
+        self.network.train()
+        return q.numpy()
+
+    # the policy interface ---------------------------------------------------------------------------
+    def q_values(self, obs: dict) -> np.ndarray:
+        return self.q_values_batch(self.preprocess_batch([obs]))[0]
+
+    def act(self, obs: dict) -> int:
+        return int(np.argmax(self.q_values(obs)))
+
+    def reset(self) -> None:
+        """Agents keep no state within a season."""
+        return None
+
+    # persistence ------------------------------------------------------------------------------------
+    def _meta(self) -> dict:
+        return {"format_version": AGENT_FORMAT_VERSION, "agent": self.kind, "n_layers": self.n_layers}
+
+    @abstractmethod
+    def save(self, directory: str | Path) -> Path:
+        """Write ``agent.json`` and the weights into ``directory``."""
+
+    @staticmethod
+    def load(directory: str | Path) -> Agent:
+        """The agent saved in ``directory`` (by ``save``)."""
+        directory = Path(directory)
+        meta = json.loads((directory / AGENT_FILE).read_text())
+        version = meta.pop("format_version", None)
+        if version != AGENT_FORMAT_VERSION:
+            raise ValueError(f"{directory / AGENT_FILE}: agent format version {version} is not supported")
+        kind = meta.pop("agent")
+        if kind == "mlp":
+            return MLPAgent._load(directory, meta)
+        if kind == "lm":
+            return LMAgent._load(directory, meta)
+        raise ValueError(f"{directory / AGENT_FILE}: unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}")
+
+
+class MLPAgent(Agent):
+    """The paper's traditional agent: an MLP on the state scaled by the schema ranges."""
+
+    kind = "mlp"
+    state_dtype = np.dtype(np.float32)
+
+    def __init__(self, n_layers: int, hidden_sizes: Sequence[int] = (256, 256, 256), seed: int = 0) -> None:
+        super().__init__(n_layers)
+        self.scaler = StateScaler(self.n_layers)
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.seed = int(seed)
+        self.network = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed)
+
+    @property
+    def state_size(self) -> int:
+        return self.scaler.size
+
+    def preprocess_batch(self, observations: Sequence[dict]) -> np.ndarray:
+        return np.stack([self.scaler(obs) for obs in observations])
+
+    def q_of(self, network: nn.Module, states: torch.Tensor) -> torch.Tensor:
+        return network(states.float())
+
+    def make_target(self) -> nn.Module:
+        target = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed)
+        target.load_state_dict(self.network.state_dict())
+        return target
+
+    def save(self, directory: str | Path) -> Path:
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        meta = {**self._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed}
+        (directory / AGENT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        save_file({k: v.detach().contiguous() for k, v in self.network.state_dict().items()}, directory / MLP_WEIGHTS)
+        return directory
+
+    @classmethod
+    def _load(cls, directory: Path, meta: dict) -> MLPAgent:
+        from safetensors.torch import load_file
+
+        known = {"n_layers", "hidden_sizes", "seed"}
+        if set(meta) - known:
+            raise ValueError(f"{directory / AGENT_FILE}: unknown keys {sorted(set(meta) - known)}")
+        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0))
+        agent.network.load_state_dict(load_file(directory / MLP_WEIGHTS), strict=True)
+        return agent
+
+
+class LMAgent(Agent):
+    """A language model reading the state as compact text (normalised integers, one token each)."""
+
+    kind = "lm"
+    state_dtype = np.dtype(np.int64)
+
+    def __init__(self, n_layers: int, lm_config=None, network: nn.Module | None = None) -> None:
+        from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
+        from lmag_core.text import CompactEncoder
+
+        super().__init__(n_layers)
+        self.encoder = CompactEncoder(n_layers=self.n_layers)
+        seq_len = len(self.state_names) + 2  # [CLS] + one token per value + [SEP]
+        if network is None:
+            config = lm_config or LMQNetworkConfig(seq_len=seq_len)
+            if config.pooling == "flatten" and config.seq_len != seq_len:
+                raise ValueError(f"flatten pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
+                                 f"got {config.seq_len}")
+            network = LMQNetwork(config)
+        self.network = network
+
+    @property
+    def state_size(self) -> int:
+        return len(self.state_names) + 2
+
+    def preprocess_batch(self, observations: Sequence[dict]) -> np.ndarray:
+        ids, _ = self.encoder.encode_ids_batch(list(observations))
+        return ids
+
+    def q_of(self, network: nn.Module, states: torch.Tensor) -> torch.Tensor:
+        return network.q_values(states)  # compact text has no padding: the attention mask is all ones
+
+    def make_target(self) -> nn.Module:
+        return self.network.make_target()
+
+    def save(self, directory: str | Path) -> Path:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / AGENT_FILE).write_text(json.dumps(self._meta(), indent=2) + "\n")
+        self.network.save_pretrained(directory / LM_DIR)
+        return directory
+
+    @classmethod
+    def _load(cls, directory: Path, meta: dict) -> LMAgent:
+        from lmag_core.agents.lm_qnetwork import LMQNetwork
+
+        if set(meta) - {"n_layers"}:
+            raise ValueError(f"{directory / AGENT_FILE}: unknown keys {sorted(set(meta) - {'n_layers'})}")
+        return cls(meta["n_layers"], network=LMQNetwork.from_pretrained(directory / LM_DIR))
+
+
+def make_agent(config, n_layers: int) -> Agent:
+    """The agent a :class:`~lmag_core.agents.dqn.DQNConfig` describes, for a site with ``n_layers`` soil layers."""
+    if config.agent == "mlp":
+        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed)
+    from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
+
+    lm_config = LMQNetworkConfig(
+        encoder=config.lm_encoder, mode=config.lm_mode, top_k=config.lm_top_k, pooling=config.lm_pooling,
+        seq_len=len(flat_names(n_layers)) + 2, hidden_sizes=config.lm_hidden_sizes, seed=config.seed,
+    )
+    return LMAgent(n_layers, lm_config)
+
+
+def load_policy(spec: str | Path, which: str = "best"):
+    """A policy from a baseline name, an agent folder (``agent.json``) or a training run folder.
+
+    For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent.
+    """
+    from lmag_core.baselines import BASELINES, make_baseline
+
+    if isinstance(spec, str) and spec in BASELINES:
+        return make_baseline(spec)
+    path = Path(spec)
+    if (path / AGENT_FILE).is_file():
+        return Agent.load(path)
+    if path.is_dir():
+        from lmag_core.training import checkpoint_dir
+
+        return Agent.load(checkpoint_dir(path, which) / "agent")
+    raise FileNotFoundError(
+        f"{spec!r} is neither a baseline ({', '.join(BASELINES)}) nor an agent or run folder"
+    )

@@ -1,0 +1,84 @@
+"""A uniform replay buffer over preprocessed states (MLP: scaled floats; LM: token ids).
+
+Samples are :class:`ReplaySamples` NamedTuples of tensors. ``state_dict`` holds only tensors (for
+safetensors) and ``rng_state`` only JSON-able data, so a checkpoint never needs a pickle.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+
+class ReplaySamples(NamedTuple):
+    observations: torch.Tensor  # (B, state_size): float32 (MLP) or int64 token ids (LM)
+    actions: torch.Tensor  # (B,) int64
+    next_observations: torch.Tensor  # (B, state_size)
+    rewards: torch.Tensor  # (B,) float32
+    dones: torch.Tensor  # (B,) float32: 1 where next_observations is terminal (no bootstrap)
+
+
+class ReplayBuffer:
+    """Ring buffer of ``capacity`` transitions; ``sample`` draws uniformly with its own seeded RNG."""
+
+    def __init__(self, capacity: int, state_size: int, dtype: np.dtype = np.float32, seed: int = 0) -> None:
+        self.capacity, self.state_size = int(capacity), int(state_size)
+        self.observations = np.zeros((self.capacity, self.state_size), dtype=dtype)
+        self.next_observations = np.zeros((self.capacity, self.state_size), dtype=dtype)
+        self.actions = np.zeros(self.capacity, dtype=np.int64)
+        self.rewards = np.zeros(self.capacity, dtype=np.float32)
+        self.dones = np.zeros(self.capacity, dtype=np.float32)
+        self.pos = 0
+        self.full = False
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return self.capacity if self.full else self.pos
+
+    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, done: bool) -> None:
+        self.observations[self.pos] = obs
+        self.next_observations[self.pos] = next_obs
+        self.actions[self.pos] = action
+        self.rewards[self.pos] = reward
+        self.dones[self.pos] = float(done)
+        self.pos = (self.pos + 1) % self.capacity
+        self.full = self.full or self.pos == 0
+
+    def sample(self, batch_size: int) -> ReplaySamples:
+        idx = self.rng.integers(0, len(self), size=batch_size)
+        return ReplaySamples(
+            observations=torch.from_numpy(self.observations[idx]),
+            actions=torch.from_numpy(self.actions[idx]),
+            next_observations=torch.from_numpy(self.next_observations[idx]),
+            rewards=torch.from_numpy(self.rewards[idx]),
+            dones=torch.from_numpy(self.dones[idx]),
+        )
+
+    # checkpoints ------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The stored transitions (only the filled part) as tensors."""
+        n = len(self)
+        return {
+            "observations": torch.from_numpy(self.observations[:n].copy()),
+            "next_observations": torch.from_numpy(self.next_observations[:n].copy()),
+            "actions": torch.from_numpy(self.actions[:n].copy()),
+            "rewards": torch.from_numpy(self.rewards[:n].copy()),
+            "dones": torch.from_numpy(self.dones[:n].copy()),
+        }
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], pos: int, full: bool) -> None:
+        n = tensors["actions"].shape[0]
+        if n > self.capacity:
+            raise ValueError(f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}")
+        for name in ("observations", "next_observations", "actions", "rewards", "dones"):
+            getattr(self, name)[:n] = tensors[name].numpy()
+        self.pos, self.full = int(pos), bool(full)
+
+    def counters(self) -> dict:
+        return {"pos": self.pos, "full": self.full, "rng": self.rng.bit_generator.state}
+
+    def load_counters(self, data: dict) -> None:
+        self.pos, self.full = int(data["pos"]), bool(data["full"])
+        self.rng.bit_generator.state = data["rng"]
