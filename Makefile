@@ -46,5 +46,8 @@ bench: setup
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/lm_update.py
 
+test-browser: setup
+	bash tests/browser/run_browser_test.sh
+
 clean:
 	rm -rf build .pytest_cache

@@ -1,7 +1,7 @@
 """``lmag data download``: DSSAT's public experiment, weather and soil files into the user cache.
 
 Files come from DSSAT's public data repository at a pinned commit and are checked against the
-SHA-256 sums in ``sites/data_manifest.json``; each file is written to a temporary name and renamed
+SHA-256 sums in ``lmag_core/data_manifest.json``; each file is written to a temporary name and renamed
 only once verified, so an interrupted download never leaves a half-written file behind.
 """
 
@@ -26,7 +26,7 @@ class DataDownloadError(LmagError):
 
 
 def manifest() -> dict:
-    return json.loads(resources.files("lmag_core.sites").joinpath("data_manifest.json").read_text())
+    return json.loads(resources.files("lmag_core").joinpath("data_manifest.json").read_text())
 
 
 def base_url() -> str:

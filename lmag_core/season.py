@@ -333,34 +333,54 @@ class Season:
         self.env.close()
 
 
-RESULT_COLUMNS = ("policy", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS)
+RESULT_COLUMNS = ("policy", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", *PRESETS)
 
 
 def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "florida", weather: str | None = None,
-                   seeds: Iterable[int] = (0,), extra_weights: Mapping[str, Any] | None = None) -> pd.DataFrame:
-    """The paper's table: mean N (kg/ha), irrigation (mm), yield (kg/ha) and RF1–RF5 returns per policy.
+                   episodes: int = 1, seed: int = 0, reward: Any = None) -> pd.DataFrame:
+    """The paper's table as numbers: one row per policy, mean over ``episodes`` seasons (seeds seed, seed+1, ...).
 
-    ``policies`` maps a row label to anything :func:`as_policy` accepts (a list of baseline names works too);
-    each runs one whole season per seed on one shared environment. ``extra_weights`` adds columns of returns
-    under other weights, e.g. ``{"custom": RewardWeights(0.2, 1, 0.5, 2)}``.
+    ``policies`` maps a row label to a baseline name, an agent or a run/agent folder (a list of baseline
+    names works too). Columns: ``RESULT_COLUMNS`` (N kg/ha, irrigation mm, yield kg/ha, leaching kg N/ha,
+    RF1–RF5 returns), plus ``return`` under ``reward`` when given (e.g. custom RewardWeights).
+    Seasons are run by ``lmag_core.evaluation.evaluate``.
     """
+    from .agents.policy import load_policy
+    from .evaluation import evaluate
+
     if not isinstance(policies, Mapping):
-        policies = {name: name for name in policies}
-    env = DSSATMaizeEnv(site=site, weather=weather, action_format="dict")
+        policies = {str(name): name for name in policies}
     rows = []
+    for label, spec in policies.items():
+        policy = load_policy(spec) if isinstance(spec, str) else spec
+        result = evaluate(policy, site=site, weather=weather, episodes=episodes, seed=seed, reward=reward, name=label)
+        rows.append({"policy": label, **result.summary.loc["mean"].to_dict()})
+    return pd.DataFrame(rows)
+
+
+def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "frozen", seed: int = 0):
+    """A fresh (untrained) agent for ``site``: ``lm`` (MiniLM Q-network reading compact text) or ``mlp``.
+
+    Shows what an agent reads and how its Q-values look before any learning; ``lm_mode='frozen'`` keeps it
+    cheap on a CPU.
+    """
+    from .agents.dqn import DQNConfig
+    from .agents.policy import make_agent
+    from .dssat.sites import get_site
+
+    n_layers = get_site(site).n_layers if hasattr(get_site(site), "n_layers") else _n_layers(site)
+    return make_agent(DQNConfig.for_agent(kind, site=site, lm_mode=lm_mode, seed=seed), n_layers)
+
+
+def _n_layers(site: str) -> int:
+    env = DSSATMaizeEnv(site=site)
     try:
-        for label, spec in policies.items():
-            for seed in seeds:
-                season = Season(site=site, weather=weather, seed=seed, policy=spec, env=env)
-                season.run()
-                rows.append({"policy": label, "seed": seed, **season.summary(extra_weights)})
+        return env.n_layers
     finally:
         env.close()
-    table = pd.DataFrame(rows)
-    return table.drop(columns="seed").groupby("policy", sort=False).mean().reset_index()
 
 
 __all__ = [
     "IRRIGATION_LEVELS", "MANUAL", "N_LEVELS", "RESULT_COLUMNS", "BaselinePolicy", "DayRecord", "Decision",
-    "ManualPolicy", "Policy", "QNetworkPolicy", "QPolicy", "Season", "as_policy", "score_policies",
+    "ManualPolicy", "Policy", "QNetworkPolicy", "QPolicy", "Season", "as_policy", "score_policies", "untrained_agent",
 ]

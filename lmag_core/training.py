@@ -155,7 +155,7 @@ class TrainState:
     best_return: float = -math.inf
     elapsed_s: float = 0.0  # training wall time over all sessions
     sessions: int = 1
-    losses: list = field(default_factory=list)  # losses since the last logged episode (not saved)
+    losses: list = field(default_factory=list)  # update stats since the last logged episode (not saved)
 
 
 def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = None,
@@ -323,7 +323,7 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
             # learn every train_frequency environment steps, sync the target every target_network_frequency
             if len(replay) >= config.min_transitions:
                 for _ in range(state.global_step // config.train_frequency - before // config.train_frequency):
-                    state.losses.append(dqn.update(replay.sample(config.batch_size))["loss"])
+                    state.losses.append(dqn.update(replay.sample(config.batch_size)))
                     state.updates = dqn.updates
             for _ in range(state.global_step // config.target_network_frequency
                            - before // config.target_network_frequency):
@@ -343,8 +343,9 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
                     "leaching_kg_ha": s.leaching_kg_ha, "epsilon": epsilon, "steps": s.steps,
                     "dssat_runs": int(infos["dssat_runs"][i]) - s.dssat_runs_start,
                     "wall_s": time.time() - s.start_s, "elapsed_s": elapsed(), "global_step": state.global_step,
-                    "updates": state.updates, "loss": float(np.mean(state.losses)) if state.losses else None,
-                    "q": None, "env": int(i), "rewards": s.rewards,
+                    "updates": state.updates,
+                    "loss": float(np.mean([u["loss"] for u in state.losses])) if state.losses else None,
+                    "q": float(np.mean([u["q"] for u in state.losses])) if state.losses else None, "env": int(i), "rewards": s.rewards,
                 }
                 state.losses = []
                 state.episodes_done += 1

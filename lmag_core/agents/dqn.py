@@ -176,7 +176,7 @@ class DQN:
                     p.grad.clamp_(-c.grad_clamp, c.grad_clamp)
         self.optimizer.step()
         self.updates += 1
-        return {"loss": float(loss), "q": float(q.mean())}
+        return {"loss": float(loss.detach()), "q": float(q.detach().mean())}
 
     def sync_target(self) -> None:
         """Hard copy (tau=1, the paper) or Polyak average of the online weights into the target network."""

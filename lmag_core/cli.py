@@ -1,0 +1,246 @@
+"""The ``lmag`` command: train, resume, evaluate, compare baselines, fetch data.
+
+Examples::
+
+    lmag train --site florida-1982 --reward RF1 --agent lm --mode top-k --episodes 300 --out runs/x
+    lmag train --resume runs/x
+    lmag evaluate --policy runs/x --site florida-1982 --episodes 10
+    lmag evaluate --policy florida-guideline --noise table6 --episodes 5
+    lmag baseline --site florida-1982
+    lmag data download
+
+Bad arguments (unknown site, bad reward weights, ...) exit with status 2 and a one-line message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from lmag_core.errors import LmagError
+
+
+class _UsageError(Exception):
+    """A bad argument found after parsing (reported like argparse's own errors, exit status 2)."""
+
+
+def _check_site(site: str, weather: str | None) -> None:
+    from lmag_core.dssat.sites import available_sites, get_site
+
+    try:
+        spec = get_site(site)
+    except (LmagError, KeyError):
+        raise _UsageError(f"unknown site {site!r}; available: {', '.join(available_sites())}") from None
+    if weather is not None and weather not in spec.weather_modes:
+        raise _UsageError(f"site {site!r} offers weather {', '.join(spec.weather_modes)}, not {weather!r}")
+
+
+def _check_reward(reward: str) -> str:
+    from lmag_core.rewards import as_weights
+
+    try:
+        as_weights(reward)
+    except (LmagError, ValueError) as err:
+        raise _UsageError(str(err)) from None
+    return reward
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from lmag_core.agents.dqn import DQNConfig
+
+    defaults = DQNConfig()
+    parser = argparse.ArgumentParser(
+        prog="lmag", description="Language models (and MLPs) learn maize N and irrigation management on DSSAT.",
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("Examples::")[1],
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{train,evaluate,baseline,data}")
+
+    t = sub.add_parser("train", help="train a DQN agent (or --resume a run)",
+                       description="Train a DQN agent; defaults are the paper's reference hyperparameters "
+                                   "(MLP: batch 1024, update every 4, target copy every 120).")
+    t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its latest checkpoint")
+    t.add_argument("--site", default=defaults.site, help="site (default %(default)s)")
+    t.add_argument("--weather", default=None, help="fixed, historical or generated (default: the site's)")
+    t.add_argument("--reward", default=defaults.reward, help="training reward preset RF1..RF5 (default %(default)s)")
+    t.add_argument("--weights", help="custom reward weights 'w1,w2,w3[,w4]' (overrides --reward)")
+    t.add_argument("--env-mode", default="all", choices=["all", "fertilization", "irrigation"],
+                   help="what the agent controls (default %(default)s)")
+    t.add_argument("--agent", default=defaults.agent, choices=["lm", "mlp"], help="Q-network (default %(default)s)")
+    t.add_argument("--mode", default=None, choices=["full", "top-k", "frozen"],
+                   help=f"LM training mode (default {defaults.lm_mode})")
+    t.add_argument("--top-k", type=int, default=None, help="trainable top layers in top-k mode")
+    t.add_argument("--encoder", default=None, help=f"LM encoder name or folder (default {defaults.lm_encoder})")
+    t.add_argument("--hidden", default=None, help="MLP hidden sizes, e.g. 256,256,256,256,256")
+    t.add_argument("--episodes", type=int, default=None, help=f"training seasons (default {defaults.episodes})")
+    t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
+    t.add_argument("--n-envs", type=int, default=None, help="parallel environments (subprocesses when > 1)")
+    t.add_argument("--max-episode-steps", type=int, default=None, help="truncate seasons (for quick tests)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other DQNConfig field, e.g. --set batch_size=64 --set double_dqn=true")
+    t.add_argument("--out", help="run folder (default runs/<site>__<reward>__<agent>__<seed>__<time>)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("evaluate", help="evaluate a trained run, an agent folder or a baseline",
+                       description="Greedy evaluation: N, irrigation, yield, leaching and RF1..RF5 per season.")
+    e.add_argument("--policy", required=True, help="run folder, agent folder or baseline name")
+    e.add_argument("--checkpoint", default="best", choices=["best", "latest"], help="which checkpoint of a run")
+    _add_eval_args(e)
+    e.add_argument("--noise", default=None,
+                   help="'table6' runs the paper's measurement-noise study (episodes = repeats per setting)")
+    e.add_argument("--distribution", default="uniform", choices=["uniform", "gaussian"], help="noise distribution")
+
+    b = sub.add_parser("baseline", help="evaluate every baseline on a site (the table of Tables 2/3)")
+    _add_eval_args(b)
+
+    d = sub.add_parser("data", help="DSSAT data management")
+    d.add_argument("action", choices=["download"], help="download: fetch DSSAT's public data")
+    return parser
+
+
+def _add_eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--site", default=None, help="site (default: the run's, else florida-1982)")
+    p.add_argument("--weather", default=None, help="fixed, historical or generated (default: the site's)")
+    p.add_argument("--episodes", type=int, default=1, help="seasons (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first season (default %(default)s)")
+    p.add_argument("--reward", default=None, help="also report the return under this reward (preset or weights)")
+    p.add_argument("--max-episode-steps", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--out", help="write <out>.csv, <out>_summary.csv and <out>.md")
+
+
+def _parse_value(text: str):
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _train(args) -> int:
+    from dataclasses import fields
+
+    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.training import train
+
+    if args.resume:
+        if not (Path(args.resume) / "config.json").is_file():
+            raise _UsageError(f"{args.resume} is not a run folder (no config.json)")
+        run = train(resume=args.resume, episodes=args.episodes, progress=not args.no_progress)
+        print(run)
+        return 0
+    values = DQNConfig.for_agent(args.agent).to_dict()  # the agent's reference hyperparameters
+    values.update({"site": args.site, "env_mode": args.env_mode})
+    values["reward"] = _check_reward(args.weights if args.weights else args.reward)
+    optional = {"weather": args.weather, "lm_mode": args.mode, "lm_top_k": args.top_k, "lm_encoder": args.encoder,
+                "episodes": args.episodes, "seed": args.seed, "n_envs": args.n_envs,
+                "max_episode_steps": args.max_episode_steps}
+    values.update({k: v for k, v in optional.items() if v is not None})
+    if args.hidden:
+        try:
+            values["mlp_hidden_sizes"] = [int(h) for h in args.hidden.split(",")]
+        except ValueError:
+            raise _UsageError(f"--hidden must be integers like 256,256,256, got {args.hidden!r}") from None
+    known = {f.name for f in fields(DQNConfig)}
+    for item in args.set:
+        key, sep, text = item.partition("=")
+        if not sep or key not in known:
+            raise _UsageError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(known))}")
+        values[key] = _parse_value(text)
+    _check_site(values["site"], values["weather"])
+    try:
+        config = DQNConfig.from_dict(values)
+    except (TypeError, ValueError) as err:
+        raise _UsageError(str(err)) from None
+    if args.out and (Path(args.out) / "config.json").exists():
+        raise _UsageError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
+    run = train(config, args.out, progress=not args.no_progress)
+    print(run)
+    return 0
+
+
+def _write(result_table, args, markdown: str, frame=None) -> None:
+    print(markdown)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        (frame if frame is not None else result_table).to_csv(out.with_suffix(".csv"))
+        out.with_suffix(".md").write_text(markdown)
+
+
+def _evaluate(args) -> int:
+    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.agents.policy import load_policy
+    from lmag_core.baselines import BASELINES
+    from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
+
+    site = args.site
+    run_config = Path(args.policy) / "config.json"
+    if site is None:
+        site = DQNConfig.from_json(run_config).site if run_config.is_file() else "florida-1982"
+    _check_site(site, args.weather)
+    if args.reward:
+        _check_reward(args.reward)
+    if args.policy not in BASELINES and not Path(args.policy).is_dir():
+        raise _UsageError(f"--policy {args.policy!r} is neither a baseline ({', '.join(BASELINES)}) nor a folder")
+    policy = load_policy(args.policy, args.checkpoint)
+    name = args.policy if args.policy in BASELINES else Path(args.policy).name
+    if args.noise:
+        if args.noise != "table6":
+            raise _UsageError(f"--noise must be 'table6', not {args.noise!r}")
+        table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
+                            seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
+                            max_episode_steps=args.max_episode_steps)
+        _write(table, args, to_markdown(table))
+        return 0
+    result = evaluate(policy, site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
+                      reward=args.reward, max_episode_steps=args.max_episode_steps, name=name)
+    _write(result.summary, args, result.to_markdown(), frame=result.episodes)
+    return 0
+
+
+def _baseline(args) -> int:
+    from lmag_core.baselines import available_baselines, make_baseline
+    from lmag_core.evaluation import compare, evaluate, to_markdown
+
+    site = args.site or "florida-1982"
+    _check_site(site, args.weather)
+    if args.reward:
+        _check_reward(args.reward)
+    results = [evaluate(make_baseline(name), site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
+                        reward=args.reward, max_episode_steps=args.max_episode_steps, name=name)
+               for name in available_baselines()]
+    table = compare(results)
+    _write(table, args, to_markdown(table))
+    return 0
+
+
+def _data(args) -> int:
+    try:
+        from lmag_core import data
+    except ImportError:
+        print("lmag data download is not available in this version (no lmag_core.data module); "
+              "set LMAG_DSSAT_DATA to a folder holding DSSAT's public data instead.")
+        return 1
+    data.download()
+    return 0
+
+
+COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "data": _data}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except _UsageError as err:
+        parser.exit(2, f"lmag {args.command}: error: {err}\n")
+    except (LmagError, FileNotFoundError, FileExistsError) as err:
+        parser.exit(1, f"lmag {args.command}: error: {err}\n")
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

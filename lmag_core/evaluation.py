@@ -1,0 +1,253 @@
+"""Evaluate policies on DSSAT: the paper's Tables 2/3 (inputs, yield, RF1-RF5) and Table 6 (measurement noise).
+
+``evaluate(policy, site=..., episodes=n, seed=...)`` runs ``n`` seasons greedily and returns an
+:class:`EvaluationResult`: one row per season and a summary (mean and std) of N input (kg/ha),
+irrigation (mm), grain yield (kg/ha), nitrate leaching (kg N/ha) and the season's cumulative reward under
+each preset RF1-RF5 (and under ``reward``, as ``return``, when given).
+
+A policy is anything with ``reset()`` and ``act(obs)`` and an ``action_format``: ``"discrete"`` (the DQN
+agents, actions 0..24) or ``"amounts"`` (the baselines, ``{'anfer': kg, 'amir': mm}``).
+
+Measurement noise (Table 6) perturbs what the policy *observes*, never the simulation: an
+:class:`ObservationNoise` wrapper adds noise to the observation dict each day, while rewards, yield and
+leaching come from the noise-free simulation. A noise setting is data, ``{variable: {kind: scale}}``:
+
+* ``{"absolute": a}``: x + a·u (soil water ±0.02 cm³/cm³, temperature ±1 °C);
+* ``{"relative": a}``: x·(1 + a·u) (solar radiation ±2 %, LAI ±10 %, rainfall at 90 % accuracy = ±10 %).
+
+u is drawn independently per value and day, uniform on [-1, 1] (default, the table's "±") or standard
+normal (``distribution="gaussian"``, the scale is then one standard deviation). Variables whose schema range
+starts at 0 are kept non-negative. Rainfall is not part of the paper's 'all'-mode state, so rainfall noise
+changes nothing for agents that read only that state (it does for a policy that reads ``rain``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+from lmag_core import actions as act
+from lmag_core.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.variables import variable
+
+METRICS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", *PRESETS)
+METRIC_LABELS = {
+    "n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
+    "leaching_kg_ha": "N leaching (kg/ha)", "return": "Return",
+}
+DISTRIBUTIONS = ("uniform", "gaussian")
+
+# The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.
+TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
+    "no noise": {},
+    "soil water ±0.02": {"sw": {"absolute": 0.02}},
+    "soil water ±0.05": {"sw": {"absolute": 0.05}},
+    "temperature ±1 °C": {"tmax": {"absolute": 1.0}, "tmin": {"absolute": 1.0}},
+    "temperature ±2 °C": {"tmax": {"absolute": 2.0}, "tmin": {"absolute": 2.0}},
+    "solar radiation ±2%": {"srad": {"relative": 0.02}},
+    "solar radiation ±10%": {"srad": {"relative": 0.10}},
+    "rainfall 90% accuracy": {"rain": {"relative": 0.10}},
+    "LAI ±10%": {"xlai": {"relative": 0.10}},
+    "LAI ±20%": {"xlai": {"relative": 0.20}},
+    "combined": {
+        "sw": {"absolute": 0.02}, "tmax": {"absolute": 2.0}, "tmin": {"absolute": 2.0},
+        "srad": {"relative": 0.02}, "rain": {"relative": 0.10}, "xlai": {"relative": 0.20},
+    },
+}
+
+
+class ObservationNoise(gym.ObservationWrapper):
+    """Adds measurement noise to the observed variables; ``true_observation`` keeps the noise-free one."""
+
+    def __init__(self, env: gym.Env, noise: Mapping[str, Mapping[str, float]], distribution: str = "uniform",
+                 seed: int | None = None) -> None:
+        super().__init__(env)
+        if distribution not in DISTRIBUTIONS:
+            raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, not {distribution!r}")
+        for name, spec in noise.items():
+            variable(name)  # unknown variables raise
+            if set(spec) - {"absolute", "relative"} or not spec:
+                raise ValueError(f"noise of {name!r} must be {{'absolute': a}} and/or {{'relative': a}}, got {spec}")
+        self.noise = {k: dict(v) for k, v in noise.items()}
+        self.distribution = distribution
+        self.rng = np.random.default_rng(seed)
+        self.true_observation: dict | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng([seed, 0x6E6F697365])  # noise stream apart from the env's
+        return super().reset(seed=seed, options=options)
+
+    def _draw(self, shape) -> np.ndarray:
+        if self.distribution == "uniform":
+            return self.rng.uniform(-1.0, 1.0, size=shape)
+        return self.rng.standard_normal(size=shape)
+
+    def observation(self, obs: dict) -> dict:
+        self.true_observation = obs
+        noisy = dict(obs)
+        for name, spec in self.noise.items():
+            x = np.asarray(obs[name], dtype=np.float64)
+            if "relative" in spec:
+                x = x * (1.0 + spec["relative"] * self._draw(x.shape))
+            if "absolute" in spec:
+                x = x + spec["absolute"] * self._draw(x.shape)
+            if variable(name).low == 0:
+                x = np.maximum(x, 0.0)
+            noisy[name] = x.astype(np.float32)
+        return noisy
+
+
+@dataclass
+class EvaluationResult:
+    """Per-season rows and their summary (index 'mean', 'std') for one policy."""
+
+    policy: str
+    episodes: pd.DataFrame
+    summary: pd.DataFrame
+
+    def table_row(self) -> pd.DataFrame:
+        """One row of the paper's Tables 2/3: 'mean ± std' per metric."""
+        cells = {}
+        for col in self.summary.columns:
+            mean, std = self.summary.loc["mean", col], self.summary.loc["std", col]
+            cells[METRIC_LABELS.get(col, col)] = f"{mean:.1f} ± {std:.1f}" if np.isfinite(std) else f"{mean:.1f}"
+        return pd.DataFrame([cells], index=[self.policy])
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Per-season rows to ``path``; the summary beside it as ``<stem>_summary.csv``."""
+        path = Path(path)
+        self.episodes.to_csv(path, index=False)
+        self.summary.to_csv(path.with_name(f"{path.stem}_summary.csv"))
+        return path
+
+    def to_markdown(self) -> str:
+        return to_markdown(self.table_row())
+
+
+def to_markdown(df: pd.DataFrame, index: bool = True) -> str:
+    """A GitHub Markdown table of ``df`` (no tabulate dependency)."""
+    header = ([df.index.name or ""] if index else []) + [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key, row in df.iterrows():
+        cells = ([str(key)] if index else []) + [_fmt(v) for v in row.tolist()]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float | np.floating):
+        return f"{v:.1f}"
+    return str(v)
+
+
+def make_eval_env(policy, site: str = "florida-1982", weather: str | None = None, mode: str = "all",
+                  noise: Mapping | None = None, distribution: str = "uniform", max_episode_steps: int | None = None,
+                  noise_seed: int | None = None) -> gym.Env:
+    """The environment a policy is evaluated in (action format from the policy; optional observation noise)."""
+    from lmag_core.env import DSSATMaizeEnv
+
+    fmt = "discrete" if getattr(policy, "action_format", "discrete") == "discrete" else "dict"
+    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format=fmt)
+    if max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
+    if noise:
+        env = ObservationNoise(env, noise, distribution, seed=noise_seed)
+    return env
+
+
+def run_season(policy, env: gym.Env, seed: int, reward: RewardWeights | None = None) -> dict:
+    """One greedy season of ``policy`` in ``env``; the row of totals."""
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    runs0 = info["dssat_runs"]
+    row = {"seed": seed, "n_kg_ha": 0.0, "irrigation_mm": 0.0, "yield_kg_ha": np.nan, "leaching_kg_ha": 0.0,
+           **dict.fromkeys(PRESETS, 0.0), "steps": 0}
+    if reward is not None:
+        row["return"] = 0.0
+    done = False
+    while not done:
+        action = policy.act(obs)
+        if getattr(policy, "action_format", "discrete") == "discrete":
+            act.decode(action)  # fail early on an invalid action
+        obs, _, terminated, truncated, info = env.step(action)
+        true_obs = getattr(env, "true_observation", None) or obs
+        leached = float(true_obs["tleachd"])
+        n, w = info["n_kg_ha"], info["irrigation_mm"]
+        row["n_kg_ha"] += n
+        row["irrigation_mm"] += w
+        row["leaching_kg_ha"] += leached
+        for key in PRESETS:
+            row[key] += info["rewards"][key]
+        if terminated:
+            row["yield_kg_ha"] = info["grain_yield_kg_ha"]
+        if reward is not None:
+            row["return"] += reward.reward(info["grain_yield_kg_ha"] or 0.0, n, w, leached)
+        row["steps"] += 1
+        done = terminated or truncated
+    row["dssat_runs"] = info["dssat_runs"] - runs0
+    return row
+
+
+def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
+             reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
+             max_episode_steps: int | None = None, name: str | None = None) -> EvaluationResult:
+    """Run ``episodes`` seasons (seeds ``seed``, ``seed + 1``, ...) and summarise them.
+
+    ``reward`` (a preset name, weights or 'w1,w2,w3,w4') adds a ``return`` column under that reward.
+    """
+    weights = as_weights(reward) if reward is not None else None
+    env = make_eval_env(policy, site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed)
+    try:
+        rows = [{"episode": i, **run_season(policy, env, seed + i, weights)} for i in range(episodes)]
+    finally:
+        env.close()
+    frame = pd.DataFrame(rows)
+    metrics = [*METRICS, *(["return"] if weights is not None else [])]
+    summary = frame[metrics].agg(["mean", "std"])
+    if episodes == 1:
+        summary.loc["std"] = 0.0
+    label = name or getattr(policy, "name", None) or type(policy).__name__
+    return EvaluationResult(str(label), frame, summary)
+
+
+def compare(results: list[EvaluationResult]) -> pd.DataFrame:
+    """Several policies' table rows stacked: the paper's Tables 2/3."""
+    return pd.concat([r.table_row() for r in results])
+
+
+def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats: int = 3, site: str = "florida-1982",
+                weather: str | None = None, seed: int = 0, reward="RF1", distribution: str = "uniform",
+                max_episode_steps: int | None = None) -> pd.DataFrame:
+    """Table 6: the policy's return under ``reward`` for each noise setting, ``repeats`` seasons each.
+
+    Columns: setting, mean, std, decrease_pct (versus the 'no noise' setting, evaluated first if absent).
+    """
+    settings = dict(settings)
+    if "no noise" not in settings:
+        settings = {"no noise": {}, **settings}
+    rows = []
+    for label, spec in settings.items():
+        result = evaluate(policy, site, weather, repeats, seed, reward, noise=spec, distribution=distribution,
+                          max_episode_steps=max_episode_steps, name=label)
+        rows.append({"setting": label, "noise": _describe(spec), "mean": result.summary.loc["mean", "return"],
+                     "std": result.summary.loc["std", "return"]})
+    table = pd.DataFrame(rows).set_index("setting")
+    clean = table.loc["no noise", "mean"]
+    table["decrease_pct"] = 100.0 * (clean - table["mean"]) / abs(clean) if clean else np.nan
+    return table
+
+
+def _describe(spec: Mapping) -> str:
+    if not spec:
+        return "N/A"
+    parts = []
+    for name, kinds in spec.items():
+        for kind, scale in kinds.items():
+            parts.append(f"{name} ±{scale * 100:g}%" if kind == "relative" else f"{name} ±{scale:g}")
+    return ", ".join(parts)
