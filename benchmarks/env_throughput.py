@@ -1,7 +1,8 @@
 """Environment throughput: env steps/s and DSSAT runs per episode, beside the naive emulation.
 
 The naive emulation is what stepping a model that cannot pause costs without care: every day it
-re-runs the whole season (to maturity) with the management so far and DSSAT's standard output files.
+re-runs the whole season (to maturity) with the management so far, DSSAT's standard output files and
+DSSAT's stock standard data (no trimmed CO2 table), through the same runner and parser.
 Both are measured in this one run, on the same action sequences; the ratio is per-episode wall time
 ours / naive. A single full-season DSSAT run is the floor.
 
@@ -19,6 +20,7 @@ import numpy as np
 
 from lmag_core import DSSATMaizeEnv, make_baseline
 from lmag_core.dssat.filex import Management, write_filex
+from lmag_core.dssat.runner import DSSATRunner
 
 
 def ours(env, choose, seed):
@@ -37,15 +39,16 @@ def naive(env, applied):
     setup = env._setup
     controls = dataclasses.replace(setup.controls, outputs="standard")
     m = Management()
-    t0 = time.perf_counter()
-    for date, n, w in applied:
-        if n:
-            m.fertilizer[date] = n
-        if w:
-            m.irrigation[date] = w
-        filex = write_filex(setup.experiment, setup.treatment, m, controls)
-        env._runner.run(filex, controls.start)
-    return time.perf_counter() - t0, len(applied)
+    with DSSATRunner(setup.inputs) as runner:
+        t0 = time.perf_counter()
+        for date, n, w in applied:
+            if n:
+                m.fertilizer[date] = n
+            if w:
+                m.irrigation[date] = w
+            filex = write_filex(setup.experiment, setup.treatment, m, controls)
+            runner.run(filex, controls.start)
+        return time.perf_counter() - t0, len(applied)
 
 
 def main():

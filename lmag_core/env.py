@@ -160,11 +160,12 @@ class DSSATMaizeEnv(gym.Env):
     def _prepare(self, setting: tuple[str, int | None, int]) -> None:
         weather, year, seed = setting
         setup = season_setup(self.site, weather, self.start_offset_days, year, seed)
-        key = tuple(sorted((k, str(v)) for k, v in setup.inputs.items()))
+        key = (setup.controls.start.year, *sorted((k, str(v)) for k, v in setup.inputs.items()))
         if self._runner is None or key != self._inputs_key:
             if self._runner is not None:
                 self._runner.close()
-            self._runner = DSSATRunner(setup.inputs, timeout_s=self.timeout_s)
+            y = setup.controls.start.year
+            self._runner = DSSATRunner(setup.inputs, timeout_s=self.timeout_s, years=(y - 1, y + 2))
             self._inputs_key = key
         self._setup = setup
         self._setting = setting

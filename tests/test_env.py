@@ -274,3 +274,24 @@ def test_gym_dssat_start_offset_starts_four_weeks_earlier():
     assert (a.current_date - b.current_date).days == 28
     a.close()
     b.close()
+
+
+def test_missing_executable_says_how_to_supply_one(monkeypatch, tmp_path):
+    monkeypatch.setenv("LMAG_DSSAT_EXE", str(tmp_path / "no-such-dscsm048"))
+    with pytest.raises(lmag_core.DSSATExecutableError, match="LMAG_DSSAT_EXE"):
+        DSSATMaizeEnv(site="florida")
+
+
+@needs_data
+def test_historical_weather_draws_from_the_chosen_years():
+    env = DSSATMaizeEnv(site="florida-1982", weather="historical", years=[1978, 1985])
+    seen = set()
+    for seed in range(6):
+        obs, info = env.reset(seed=seed)
+        seen.add(info["year"])
+        assert env.current_date.year == info["year"]
+        assert env.current_date.month == 2 and env.current_date.day == 25
+    assert seen == {1978, 1985}
+    with pytest.raises(ValueError, match="available"):
+        DSSATMaizeEnv(site="florida-1982", weather="historical", years=[1850])
+    env.close()

@@ -14,6 +14,23 @@ from .executable import find_executable, find_standard_data
 from .outputs import OUTPUT_FILES, Season, parse_season
 
 FILEX_NAME = "LMAG0001.MZX"
+CO2_FILE = "CO2048.WDA"
+
+
+def trim_co2(path: Path, first: int, last: int) -> str:
+    """DSSAT's CO2 history with only the monthly rows of years first..last (header kept)."""
+    out, in_table = [], False
+    for line in path.read_text(errors="replace").splitlines():
+        if line.startswith("@ YEAR"):
+            in_table = True
+            out.append(line)
+            continue
+        if in_table:
+            tok = line.split()
+            if tok and tok[0].isdigit() and not first <= int(tok[0]) <= last:
+                continue
+        out.append(line)
+    return "\n".join(out) + "\n"
 
 
 class DSSATRunner:
@@ -22,9 +39,13 @@ class DSSATRunner:
     ``inputs`` maps a file name to its text or to a path: weather files (``*.WTH``, ``*.CLI``) go to
     the folder's weather directory, soil files (``*.SOL``) beside the FileX. Parallel environments each
     own a runner, so they never share files. ``close()`` removes the folder.
+
+    ``years`` (first, last) lets the runner give DSSAT a CO2 table with only those years: DSSAT
+    parses its whole 800-line CO2 history at every start (a quarter of a short run's instructions),
+    and the values it uses are the same.
     """
 
-    def __init__(self, inputs: dict[str, str | Path], timeout_s: float = 60.0):
+    def __init__(self, inputs: dict[str, str | Path], timeout_s: float = 60.0, years: tuple[int, int] | None = None):
         self.exe = find_executable()
         self.home = find_standard_data()
         self.timeout_s = timeout_s
@@ -32,7 +53,7 @@ class DSSATRunner:
         self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
         self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
         try:
-            (self.folder / "h").symlink_to(self.home, target_is_directory=True)
+            self._standard_data(self.folder / "h", years)
             weather = self.folder / "w"
             weather.mkdir()
             for name, content in inputs.items():
@@ -50,6 +71,21 @@ class DSSATRunner:
         except BaseException:
             self.close()
             raise
+
+    def _standard_data(self, h: Path, years: tuple[int, int] | None) -> None:
+        if years is None:
+            h.symlink_to(self.home, target_is_directory=True)
+            return
+        h.mkdir()
+        for entry in self.home.iterdir():
+            if entry.name != "StandardData":
+                (h / entry.name).symlink_to(entry)
+        std = h / "StandardData"
+        std.mkdir()
+        for entry in (self.home / "StandardData").iterdir():
+            if entry.name.upper() != CO2_FILE:
+                (std / entry.name).symlink_to(entry)
+        (std / CO2_FILE).write_text(trim_co2(self.home / "StandardData" / CO2_FILE, *years))
 
     def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None, treatment: int = 1) -> Season:
         """Simulate one season from a FileX text; raises DSSATRunError with DSSAT's own message."""
