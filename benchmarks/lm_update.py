@@ -13,6 +13,11 @@ is one state -> 25 Q-values (median of repeats).
 Run (lmag installed, or PYTHONPATH=.):  HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 python benchmarks/lm_update.py
       python benchmarks/lm_update.py --batches 32 --models all-MiniLM-L6-v2 --repeats 1   (quick)
 
+Floors: ``frozen`` with the paper's flatten head is bound by its first layer (27 * 384 -> 512 for MiniLM):
+target forward + online forward + weight gradient are ~16 GFLOP per update at batch 512, ~65 ms at this
+CPU's ~250 GFLOP/s, so full/frozen stays near 100-250x; only a smaller head input (``frozen+cls``) goes
+past 500x. ``top-k`` k=1 runs 1 of 6 layers forward twice and backward once (~4 of full's ~24 layer-passes).
+
 Tried and rejected on this CPU (2 cores, fp32): bf16 autocast was ~9x slower, torch.compile gave no
 speed-up, and LoRA on the full encoder only 1-2x (the forward through all layers remains).
 """

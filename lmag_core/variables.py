@@ -64,7 +64,7 @@ VARIABLES: tuple[Variable, ...] = (
     Variable("topwt", "above-ground biomass (dry)", "kg/ha", "PlantGro.OUT CWAD", 0, 30000),
     Variable("totir", "cumulative irrigation", "mm", "SoilWat.OUT IRRC", 0, 1800),
     Variable("vstage", "vegetative stage (leaf number)", "leaves", "PlantGro.OUT L#SD", 0, 30),
-    Variable("wtdep", "water table depth", "cm", "SoilWat.OUT DTWT", 0, 600),
+    Variable("wtdep", "water table depth", "cm", "SoilWat.OUT DTWT", 0, 300),
     Variable("xlai", "leaf area index", "m²/m²", "PlantGro.OUT LAID", 0, 10),
     # Beyond the paper's state: weather, leaching, runoff and uptake, for rewards, plots and partial encoders.
     Variable("rain", "rainfall of the day", "mm/d", "Weather.OUT PRED", 0, 200, in_state=False),

@@ -20,7 +20,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from lmag_core.text.normaliser import Normaliser, Observation, flatten
+from lmag_core.text.normaliser import Normaliser, Observation
 from lmag_core.text.tokens import IntegerTokenTable, default_token_table, load_tokenizer
 from lmag_core.variables import STATE_VARIABLES, variable
 
@@ -147,8 +147,7 @@ class DescriptiveEncoder(Encoder):
         if self.numbers == "normalised":
             values = self.normaliser.normalise(obs)
         else:
-            values = flatten(obs, self.variables, self.normaliser.n_layers)
-            self.normaliser.flatten(obs)  # fixes n_layers on first use, like the normalised path
+            values = self.normaliser.flatten(obs)  # physical values; fixes n_layers on first use
         sentences = []
         position = 0
         for name in self.variables:
