@@ -36,6 +36,7 @@ lint: setup
 
 test: lint
 	$(VENV)/bin/python -m pytest -q
+	@$(MAKE) --no-print-directory test-browser
 
 demo: setup
 	@mkdir -p build
@@ -46,7 +47,15 @@ bench: setup
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/lm_update.py
 
+# JupyterLab in headless Chromium (Debian's package; Playwright never downloads a browser).
 test-browser: setup
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing Debian's chromium for the browser test"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null); \
+	  elif [ -n "$$CI" ]; then echo "chromium is missing and cannot be installed" >&2; exit 1; \
+	  else echo "browser test skipped: install chromium (apt-get install chromium) to run it"; exit 0; fi; \
+	fi
 	bash tests/browser/run_browser_test.sh
 
 clean:

@@ -79,40 +79,52 @@ def q_grid(q_values: Sequence[float]) -> np.ndarray:
     return q.T
 
 
-def q_heatmap(widget: bool = True, height: int = 330) -> go.Figure:
-    """An empty 5×5 Q-value heatmap with a marker trace for the greedy (★) and the taken (○) action."""
+Q_TITLE = "Q-values (rows: N kg/ha, columns: irrigation mm)"
+
+
+def q_heatmap(widget: bool = True, height: int = 340, width: int = 520) -> go.Figure:
+    """An empty 5×5 Q-value heatmap with a marker trace for the greedy (★) and the taken (○) action.
+
+    Cell (row i, column j) sits at y = i (N level i), x = j (irrigation level j).
+    """
     fig = go.Figure(
         [
-            go.Heatmap(z=np.full((5, 5), np.nan), x=W_LABELS, y=N_LABELS, colorscale="Viridis",
-                       colorbar=dict(title="Q"), hovertemplate="%{y} kg/ha, %{x} mm: Q=%{z:.3f}<extra></extra>"),
+            # Cells at the default indices 0..4, labelled by ticks (category labels on a heatmap are lost by
+            # plotly 7's FigureWidget front end, which then fails to draw it).
+            go.Heatmap(z=np.zeros((5, 5)), colorscale="Viridis", colorbar=dict(title="Q"),
+                       customdata=[[f"{n:g} kg N/ha, {w:g} mm" for w in IRRIGATION_LEVELS] for n in N_LEVELS],
+                       hovertemplate="%{customdata}: Q=%{z:.3f}<extra></extra>"),
             go.Scatter(x=[], y=[], mode="markers+text", name="greedy", text=[], textposition="middle center",
                        marker=dict(symbol="star", size=20, color="white", line=dict(color="black", width=1.5))),
             go.Scatter(x=[], y=[], mode="markers", name="taken",
                        marker=dict(symbol="circle-open", size=30, color="red", line=dict(width=3))),
         ]
     )
-    fig.update_layout(title="Q-values (rows: N kg/ha, columns: irrigation mm)", height=height,
+    # A fixed width: a heatmap first drawn in a not yet laid-out (zero-width) widget box never recovers.
+    fig.update_layout(title=Q_TITLE, height=height, width=width,
                       margin=dict(l=60, r=20, t=40, b=40), showlegend=False)
-    fig.update_xaxes(type="category", title_text="irrigation (mm)")
-    fig.update_yaxes(type="category", title_text="nitrogen (kg N/ha)")
+    fig.update_xaxes(tickvals=list(range(5)), ticktext=W_LABELS, title_text="irrigation (mm)")
+    fig.update_yaxes(tickvals=list(range(5)), ticktext=N_LABELS, title_text="nitrogen (kg N/ha)")
     return _figure(fig, widget)
 
 
 def update_q_heatmap(fig: go.Figure, q_values: Sequence[float] | None, taken_action: int | None = None) -> None:
     """Show ``q_values`` (None: blank), a star on the greedy action and a ring on ``taken_action``."""
     with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
-        if q_values is None:
-            fig.data[0].z = np.full((5, 5), np.nan)
+        if q_values is None:  # zeros, not NaN (invalid JSON in widget messages) nor hidden (plotly.js then fails)
+            fig.data[0].z = np.zeros((5, 5))
             fig.data[1].x, fig.data[1].y = [], []
+            fig.layout.title.text = Q_TITLE + " — this policy has none"
         else:
             grid = q_grid(q_values)
             fig.data[0].z = grid
+            fig.layout.title.text = Q_TITLE
             i, j = np.unravel_index(int(np.nanargmax(grid)), grid.shape)
-            fig.data[1].x, fig.data[1].y = [W_LABELS[j]], [N_LABELS[i]]
+            fig.data[1].x, fig.data[1].y = [int(j)], [int(i)]
         if taken_action is None:
             fig.data[2].x, fig.data[2].y = [], []
         else:
-            fig.data[2].x, fig.data[2].y = [W_LABELS[taken_action // 5]], [N_LABELS[taken_action % 5]]
+            fig.data[2].x, fig.data[2].y = [taken_action // 5], [taken_action % 5]
 
 
 def training_figure(widget: bool = True, height: int = 480) -> go.Figure:
@@ -160,3 +172,13 @@ def season_figure(frame: pd.DataFrame, title: str = "") -> go.Figure:
     update_growth(fig, frame)
     fig.update_layout(title=title)
     return fig
+
+
+def returns_figure(table: pd.DataFrame, columns: Sequence[str] = ("RF1", "RF2", "RF3", "RF4", "RF5"),
+                   widget: bool = False, height: int = 380) -> go.Figure:
+    """Grouped bars: each policy's return under each reward in ``columns`` (how the weights change what is best)."""
+    fig = go.Figure([go.Bar(name=str(row["policy"]), x=list(columns), y=[row[c] for c in columns])
+                     for _, row in table.iterrows()])
+    fig.update_layout(barmode="group", height=height, title="Season return under each reward",
+                      yaxis_title="cumulative reward", margin=dict(l=60, r=20, t=50, b=40))
+    return _figure(fig, widget)

@@ -1,7 +1,7 @@
 """PolicyComparison: the paper's table (N, irrigation, yield, RF1–RF5) for chosen policies, with a bar chart.
 
-Scores come from ``lmag_core.evaluation`` when it exists, else from ``lmag_core.season.score_policies``
-(whole seasons, mean over seeds). ``on_run()`` computes; ``table`` holds the result.
+Scores come from ``lmag_core.season.score_policies`` (whole greedy seasons run by ``lmag_core.evaluation``,
+mean over the episodes). ``on_run()`` computes; ``table`` holds the result.
 """
 
 from __future__ import annotations
@@ -18,25 +18,18 @@ from lmag_core.season import score_policies
 
 from . import plots
 
-METRICS = ("RF1", "RF2", "RF3", "RF4", "RF5", "n_kg_ha", "irrigation_mm", "yield_kg_ha")
-HEADERS = {"n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)"}
-
-
-def evaluate(policies: Mapping[str, Any], site: str, seeds: list[int], weather: str | None = None) -> pd.DataFrame:
-    """The table of ``policies`` on ``site``; one row per policy, columns policy, N, irrigation, yield, RF1–RF5."""
-    try:
-        from lmag_core import evaluation
-    except ImportError:
-        evaluation = None
-    if evaluation is not None and hasattr(evaluation, "paper_table"):
-        return evaluation.paper_table(policies, site=site, seeds=seeds, weather=weather)
-    return score_policies(policies, site=site, weather=weather, seeds=seeds)
+METRICS = ("RF1", "RF2", "RF3", "RF4", "RF5", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha")
+HEADERS = {"n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
+           "leaching_kg_ha": "N leaching (kg/ha)"}
+LOWER_IS_BETTER = ("n_kg_ha", "irrigation_mm", "leaching_kg_ha")
 
 
 def styled(table: pd.DataFrame) -> str:
     """HTML of the table with the paper's headers, the best value of each column in bold."""
-    shown = table.rename(columns=HEADERS).set_index("policy")
-    best = {c: (shown[c].min() if c in (HEADERS["n_kg_ha"], HEADERS["irrigation_mm"]) else shown[c].max())
+    columns = [c for c in table.columns if c != "policy" and c not in ("steps", "dssat_runs", "seed", "episode")]
+    shown = table.set_index("policy")[columns].rename(columns=HEADERS)
+    lower = [HEADERS[c] for c in LOWER_IS_BETTER]
+    best = {c: (shown[c].min() if c in lower else shown[c].max())
             for c in shown.columns if pd.api.types.is_numeric_dtype(shown[c])}
 
     def cell(column, value):
@@ -59,14 +52,15 @@ class PolicyComparison:
     """
 
     def __init__(self, site: str = "florida", agents: Mapping[str, Any] | None = None,
-                 policies: list[str] | None = None, seeds: tuple[int, ...] = (0,), weather: str | None = None):
+                 policies: list[str] | None = None, episodes: int = 1, seed: int = 0, weather: str | None = None):
         self.agents = dict(agents or {})
         options = [*self.agents, *available_baselines()]
         chosen = policies or [p for p in options if p in ("florida-guideline", "null")] or options[:2]
         self.site = W.Dropdown(options=available_sites(), value=site, description="Site")
         self.weather = weather
         self.policies = W.SelectMultiple(options=options, value=tuple(chosen), description="Policies", rows=6)
-        self.seeds = W.Text(value=", ".join(str(s) for s in seeds), description="Seeds")
+        self.episodes = W.BoundedIntText(value=episodes, min=1, max=400, description="Seasons")
+        self.seed = W.BoundedIntText(value=seed, min=0, max=2**31 - 1, description="First seed")
         self.metric = W.Dropdown(options=list(METRICS), value="RF1", description="Chart")
         self.run_button = W.Button(description="Run", icon="play", button_style="primary")
         self.run_button.on_click(lambda _: self.on_run())
@@ -75,27 +69,31 @@ class PolicyComparison:
         self.table_html = W.HTML()
         self.table = pd.DataFrame()
         self.chart = plots.comparison_bars(self.table)
-        self.widget = W.VBox([W.HBox([W.VBox([self.site, self.seeds, self.metric, self.run_button]), self.policies]),
+        self.widget = W.VBox([W.HBox([W.VBox([self.site, self.episodes, self.seed, self.metric, self.run_button]), self.policies]),
                               self.status, self.table_html, self.chart])
 
     def on_run(self) -> pd.DataFrame:
         """Score the selected policies and show the table and chart."""
         try:
-            seeds = [int(s) for s in self.seeds.value.replace(",", " ").split()]
-            if not seeds:
-                raise ValueError("give at least one seed, e.g. 0, 1, 2")
             if not self.policies.value:
                 raise ValueError("select at least one policy")
             specs = {label: self.agents.get(label, label) for label in self.policies.value}
             self.status.value = "Running…"
-            self.table = evaluate(specs, self.site.value, seeds, self.weather)
+            self.table = score_policies(specs, self.site.value, self.weather, self.episodes.value, self.seed.value)
         except (LmagError, ValueError, KeyError, OSError) as exc:
             self.status.value = f"<span style='color:#b00020'><b>{type(exc).__name__}:</b> {html.escape(str(exc))}</span>"
             return self.table
-        self.status.value = f"{len(self.table)} policies on {self.site.value}, mean of {len(seeds)} season(s)"
-        self.table_html.value = styled(self.table)
-        plots.update_comparison_bars(self.chart, self.table, self.metric.value)
+        self.show(self.table)
+        self.status.value = (f"{len(self.table)} policies on {self.site.value}, mean of {self.episodes.value} "
+                             f"season(s) from seed {self.seed.value}")
         return self.table
+
+    def show(self, table: pd.DataFrame) -> None:
+        """Show an already computed table (e.g. from ``score_policies``) in the table and the chart."""
+        self.table = table
+        self.table_html.value = styled(table)
+        plots.update_comparison_bars(self.chart, table, self.metric.value)
+        self.status.value = f"{len(table)} policies"
 
     def on_metric(self, metric: str) -> None:
         if len(self.table):

@@ -51,7 +51,6 @@ class RewardWeightsWidget:
         for slider in self.sliders.values():
             slider.observe(lambda change: self.on_slider(), names="value")
         self.apply_button.on_click(lambda _: self.on_apply_text())
-        self.text.on_submit(lambda _: self.on_apply_text())
         self._show(self._weights)
         self.widget = W.VBox([
             W.HBox([self.preset, W.HTML(layout=W.Layout(width="20px")), self.text, self.apply_button]),

@@ -111,6 +111,17 @@ class SeasonStepper:
     def terminated(self) -> bool:
         return self.season.terminated
 
+    def add_agent(self, label: str, agent: Any, select: bool = True) -> None:
+        """Offer ``agent`` in the policy dropdown (and use it from today on when ``select``)."""
+        self.agents[label] = agent
+        if label not in self.policy.options:
+            self.policy.options = [label, *self.policy.options]
+        if select:
+            if self.policy.value == label:
+                self.on_policy()
+            else:
+                self.policy.value = label  # triggers on_policy
+
     # -- handlers -----------------------------------------------------------------------------
     def on_reset(self) -> None:
         """Start a season with the chosen site, weather, seed and policy."""

@@ -4,14 +4,17 @@ The monitor reads a run's per-episode log (JSON lines or CSV, as ``lmag_core.tra
 redraws whenever it grows. Start runs training in a background thread, so the kernel stays free; Stop asks
 the run to stop after the current episode; Open shows the log of an existing run.
 
-Training itself is a callable ``trainer(log_path, should_stop) -> Any`` (see :func:`lmag_trainer`, which
-wraps ``lmag_core.training``); any other callable with that signature works too, e.g. in a test.
+Training itself is a callable ``trainer(run_dir, should_stop) -> Any`` (see :func:`lmag_trainer`, which
+runs ``lmag_core.training`` in a child process); any callable with that signature works, e.g. in a test.
 """
 
 from __future__ import annotations
 
 import html
 import json
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -22,6 +25,8 @@ import ipywidgets as W
 import pandas as pd
 
 from . import plots
+
+EPISODE_LOG = "episodes.jsonl"  # lmag_core.training's per-episode log in a run folder
 
 # Column names the monitor plots, and the names a log may use for them.
 COLUMN_ALIASES = {
@@ -40,11 +45,8 @@ def read_log(path: str | Path) -> pd.DataFrame:
     A missing or still empty file gives an empty table; a half-written last line is skipped.
     """
     path = Path(path)
-    if path.is_dir():
-        found = sorted([*path.glob("*.jsonl"), *path.glob("*.csv")])
-        if not found:
-            return _normalise(pd.DataFrame())
-        path = found[0]
+    if path.is_dir() or not path.suffix:  # a run folder (perhaps not yet created): its episode log
+        path = path / EPISODE_LOG
     if not path.is_file() or path.stat().st_size == 0:
         return _normalise(pd.DataFrame())
     if path.suffix == ".csv":
@@ -76,12 +78,44 @@ def _normalise(frame: pd.DataFrame) -> pd.DataFrame:
     return frame
 
 
-def lmag_trainer(**config: Any) -> Trainer:
-    """A trainer that runs ``lmag_core.training`` with ``config`` (site, reward, agent, mode, episodes, ...)."""
-    from lmag_core import training  # raises ImportError until lmag_core.training exists
+_TRAIN_SCRIPT = (
+    "import sys; from pathlib import Path; from lmag_core.agents.dqn import DQNConfig; "
+    "from lmag_core.training import train; c = DQNConfig.from_json(sys.argv[1]); run = Path(sys.argv[2]); "
+    "train(resume=run, episodes=c.episodes, progress=False) if (run / 'config.json').is_file() "
+    "else train(c, run, progress=False)"
+)
 
-    def run(log_path: Path, should_stop: Callable[[], bool]) -> Any:
-        return training.train(log_path=log_path, should_stop=should_stop, **config)
+
+def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
+    """A trainer running ``lmag_core.training.train`` on ``config`` (a DQNConfig; ``overrides`` replace fields).
+
+    Training runs in a child Python process (started and watched from the monitor's thread), so the kernel
+    stays responsive and Stop ends it at once: the run's checkpoints are written atomically, so a stopped run
+    can be resumed (Start again on the same run folder continues it) or evaluated from its last checkpoint.
+    """
+    from lmag_core.agents.dqn import DQNConfig
+
+    config = config or DQNConfig()
+    if overrides:
+        config = config.replace(**overrides)
+
+    def run(run_dir: Path, should_stop: Callable[[], bool]) -> Path:
+        run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            config_path = config.to_json(Path(tmp) / "config.json")
+            proc = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(config_path), str(run_dir)],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            while proc.poll() is None:
+                if should_stop():
+                    proc.terminate()
+                    proc.wait(timeout=30)
+                    return run_dir
+                time.sleep(0.2)
+            stderr = proc.stderr.read() if proc.stderr else ""
+        if proc.returncode != 0:
+            raise RuntimeError(f"training exited with status {proc.returncode}: {stderr.strip().splitlines()[-1:]}")
+        return run_dir
 
     return run
 
@@ -89,14 +123,14 @@ def lmag_trainer(**config: Any) -> Trainer:
 class TrainingMonitor:
     """Live training curves; see the module docstring.
 
-    ``log_path``: the run's log file (or run folder) to show; ``trainer``: what Start runs (None: the
-    Start button is disabled and the monitor only reads logs). ``poll_s``: seconds between redraws.
+    ``run``: the run folder (or a log file) to show and, with ``trainer``, to train into; ``trainer``: what
+    Start runs (None: Start is disabled and the monitor only reads logs). ``poll_s``: seconds between redraws.
     """
 
-    def __init__(self, log_path: str | Path | None = None, trainer: Trainer | None = None, poll_s: float = 1.0):
+    def __init__(self, run: str | Path | None = None, trainer: Trainer | None = None, poll_s: float = 1.0):
         self.trainer = trainer
         self.poll_s = float(poll_s)
-        self.log_path: Path | None = Path(log_path) if log_path else None
+        self.log_path: Path | None = Path(run) if run else None
         self.log = read_log(self.log_path) if self.log_path else _normalise(pd.DataFrame())
         self.result: Any = None
         self.error: BaseException | None = None
@@ -104,8 +138,8 @@ class TrainingMonitor:
         self._thread: threading.Thread | None = None
         self._poller: threading.Thread | None = None
 
-        self.path_text = W.Text(value=str(self.log_path or ""), placeholder="runs/<run>/log.jsonl",
-                                description="Log", layout=W.Layout(width="460px"))
+        self.path_text = W.Text(value=str(self.log_path or ""), placeholder="runs/<run folder> or a log .jsonl/.csv",
+                                description="Run", layout=W.Layout(width="460px"))
         self.open_button = W.Button(description="Open", icon="folder-open")
         self.start_button = W.Button(description="Start", icon="play", button_style="success",
                                      disabled=trainer is None)
@@ -144,8 +178,7 @@ class TrainingMonitor:
         if self.running or self.trainer is None:
             return
         if self.log_path is None:
-            self.log_path = Path(self.path_text.value or "runs/monitor/log.jsonl")
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self.log_path = Path(self.path_text.value or "runs/monitor")
         self.path_text.value = str(self.log_path)
         self._stop.clear()
         self.result = self.error = None
@@ -190,7 +223,8 @@ class TrainingMonitor:
         seen = -1
         while True:
             alive = self.running
-            size = self.log_path.stat().st_size if self.log_path.exists() else 0
+            log_file = self.log_path if self.log_path.suffix else self.log_path / EPISODE_LOG
+            size = log_file.stat().st_size if log_file.is_file() else 0
             if size != seen:
                 seen = size
                 self.log = read_log(self.log_path)

@@ -9,17 +9,18 @@ crop, the agent and the reward look like on day t" for any day so far, under any
 Policies are adapted by :func:`as_policy` from
 - a baseline name (``lmag_core.baselines``) or a ``RulePolicy``,
 - ``"manual"`` (nothing unless overridden),
-- any object with ``q_values(obs)`` (25 values; greedy, or its own ``act(obs)`` returning an action index),
-- an ``LMQNetwork`` (wrapped with the compact encoder by :class:`QNetworkPolicy`).
+- a training run or agent folder (loaded by ``lmag_core.agents.policy.load_policy``),
+- any agent with ``q_values(obs)`` (25 values), e.g. ``lmag_core.agents`` MLP and LM agents; greedy.
 
-:func:`score_policies` runs whole seasons and tabulates N, irrigation, yield and the return under every
-preset, the paper's table (a small stand-in until ``lmag_core.evaluation`` provides it).
+:func:`score_policies` tabulates N, irrigation, yield and the return under every preset (the paper's
+table, as numbers, through ``lmag_core.evaluation``); :func:`untrained_agent` makes a fresh agent to look at.
 
 Nothing here imports Jupyter or plotting libraries.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -94,7 +95,10 @@ class ManualPolicy:
 
 
 class QPolicy:
-    """Any agent with ``q_values(obs)`` (25 values); acts by its own ``act(obs)`` if it has one, else greedily."""
+    """Any agent with ``q_values(obs)`` (25 values, e.g. ``lmag_core.agents.policy.Agent``), acting greedily.
+
+    The action is the argmax of the Q-values shown (one forward pass per day; an agent's ``act`` is greedy too).
+    """
 
     def __init__(self, agent: Any, name: str | None = None):
         self.agent = agent
@@ -108,59 +112,31 @@ class QPolicy:
         q = np.asarray(self.agent.q_values(obs), dtype=np.float64).reshape(-1)
         if q.size != N_ACTIONS:
             raise ValueError(f"{self.name}: q_values returned {q.size} values, expected {N_ACTIONS}")
-        act = getattr(self.agent, "act", None)
-        action = int(act(obs)) if callable(act) else int(np.argmax(q))
-        n, w = decode(action)
-        return Decision(n, w, self.name, q)
-
-
-class QNetworkPolicy:
-    """A Q-network over token ids (e.g. ``LMQNetwork``) reading the state through a text encoder; greedy."""
-
-    def __init__(self, network: Any, encoder: Any = None, name: str = "LM Q-network"):
-        if encoder is None:
-            from .text import make_encoder
-
-            encoder = make_encoder("compact")
-        self.network, self.encoder, self.name = network, encoder, name
-
-    def reset(self) -> None:
-        pass
-
-    def q_values(self, obs) -> np.ndarray:
-        import torch
-
-        ids, mask = self.encoder.encode_ids_batch([obs])
-        with torch.no_grad():
-            return self.network.q_values(ids, mask).cpu().numpy().reshape(-1).astype(np.float64)
-
-    def decide(self, obs):
-        q = self.q_values(obs)
         n, w = decode(int(np.argmax(q)))
         return Decision(n, w, self.name, q)
 
 
 def as_policy(spec: Any, name: str | None = None) -> Policy:
-    """A Season policy from a baseline name, ``"manual"``, a RulePolicy, a Q-agent or a Q-network."""
-    if isinstance(spec, str):
-        if spec == MANUAL:
-            return ManualPolicy()
-        if spec in available_baselines():
-            return BaselinePolicy(spec)
-        raise KeyError(f"unknown policy {spec!r}; baselines: {', '.join(available_baselines())} or {MANUAL!r}")
+    """A Season policy from a baseline name, ``"manual"``, a run or agent folder, a RulePolicy or a Q-agent."""
+    if isinstance(spec, str) and spec == MANUAL:
+        return ManualPolicy()
+    if isinstance(spec, str) and spec in available_baselines():
+        return BaselinePolicy(spec)
+    if isinstance(spec, str | os.PathLike):
+        if not os.path.isdir(spec):
+            raise KeyError(f"unknown policy {spec!r}: not a baseline ({', '.join(available_baselines())}), "
+                           f"{MANUAL!r}, or a run/agent folder")
+        from .agents.policy import load_policy
+
+        return QPolicy(load_policy(spec), name or os.path.basename(os.fspath(spec).rstrip("/")))
     if isinstance(spec, RulePolicy):
         return BaselinePolicy(spec)
     if callable(getattr(spec, "decide", None)):
         return spec
     if callable(getattr(spec, "q_values", None)):
-        import inspect
-
-        params = list(inspect.signature(spec.q_values).parameters)
-        if params and params[0] in ("input_ids", "ids"):  # a network over token ids, not an agent over observations
-            return QNetworkPolicy(spec, name=name or "LM Q-network")
         return QPolicy(spec, name)
     raise TypeError(f"cannot use {type(spec).__name__} as a policy: give a baseline name, 'manual', "
-                    "or an object with decide(obs) or q_values(obs)")
+                    "a run/agent folder, or an object with decide(obs) or q_values(obs)")
 
 
 @dataclass
@@ -352,7 +328,7 @@ def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "flo
         policies = {str(name): name for name in policies}
     rows = []
     for label, spec in policies.items():
-        policy = load_policy(spec) if isinstance(spec, str) else spec
+        policy = load_policy(spec) if isinstance(spec, str | os.PathLike) else spec
         result = evaluate(policy, site=site, weather=weather, episodes=episodes, seed=seed, reward=reward, name=label)
         rows.append({"policy": label, **result.summary.loc["mean"].to_dict()})
     return pd.DataFrame(rows)
@@ -366,21 +342,14 @@ def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "fro
     """
     from .agents.dqn import DQNConfig
     from .agents.policy import make_agent
-    from .dssat.sites import get_site
 
-    n_layers = get_site(site).n_layers if hasattr(get_site(site), "n_layers") else _n_layers(site)
+    env = DSSATMaizeEnv(site=site)  # one probe season tells the soil layer count
+    n_layers = env.n_layers
+    env.close()
     return make_agent(DQNConfig.for_agent(kind, site=site, lm_mode=lm_mode, seed=seed), n_layers)
-
-
-def _n_layers(site: str) -> int:
-    env = DSSATMaizeEnv(site=site)
-    try:
-        return env.n_layers
-    finally:
-        env.close()
 
 
 __all__ = [
     "IRRIGATION_LEVELS", "MANUAL", "N_LEVELS", "RESULT_COLUMNS", "BaselinePolicy", "DayRecord", "Decision",
-    "ManualPolicy", "Policy", "QNetworkPolicy", "QPolicy", "Season", "as_policy", "score_policies", "untrained_agent",
+    "ManualPolicy", "Policy", "QPolicy", "Season", "as_policy", "score_policies", "untrained_agent",
 ]
