@@ -174,10 +174,10 @@ def _evaluate(args) -> int:
     from lmag_core.baselines import BASELINES
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
 
-    site = args.site
     run_config = Path(args.policy) / "config.json"
-    if site is None:
-        site = DQNConfig.from_json(run_config).site if run_config.is_file() else "florida-1982"
+    trained = DQNConfig.from_json(run_config) if run_config.is_file() else None
+    site = args.site or (trained.site if trained else "florida-1982")
+    mode = trained.env_mode if trained else "all"  # what the agent controls, as in training
     _check_site(site, args.weather)
     if args.reward:
         _check_reward(args.reward)
@@ -190,11 +190,11 @@ def _evaluate(args) -> int:
             raise _UsageError(f"--noise must be 'table6', not {args.noise!r}")
         table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
                             seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
-                            max_episode_steps=args.max_episode_steps)
+                            max_episode_steps=args.max_episode_steps, mode=mode)
         _write(table, args, to_markdown(table))
         return 0
     result = evaluate(policy, site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
-                      reward=args.reward, max_episode_steps=args.max_episode_steps, name=name)
+                      reward=args.reward, mode=mode, max_episode_steps=args.max_episode_steps, name=name)
     _write(result.summary, args, result.to_markdown(), frame=result.episodes)
     return 0
 

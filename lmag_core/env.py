@@ -165,7 +165,9 @@ class DSSATMaizeEnv(gym.Env):
             if self._runner is not None:
                 self._runner.close()
             y = setup.controls.start.year
-            self._runner = DSSATRunner(setup.inputs, timeout_s=self.timeout_s, years=(y - 1, y + 2))
+            self._runner = DSSATRunner(
+                setup.inputs, timeout_s=self.timeout_s, years=(y - 1, y + 2), cultivars=setup.experiment.cultivars()
+            )
             self._inputs_key = key
         self._setup = setup
         self._setting = setting

@@ -223,7 +223,7 @@ def compare(results: list[EvaluationResult]) -> pd.DataFrame:
 
 def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats: int = 3, site: str = "florida-1982",
                 weather: str | None = None, seed: int = 0, reward="RF1", distribution: str = "uniform",
-                max_episode_steps: int | None = None) -> pd.DataFrame:
+                max_episode_steps: int | None = None, mode: str = "all") -> pd.DataFrame:
     """Table 6: the policy's return under ``reward`` for each noise setting, ``repeats`` seasons each.
 
     Columns: setting, mean, std, decrease_pct (versus the 'no noise' setting, evaluated first if absent).
@@ -233,8 +233,8 @@ def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats:
         settings = {"no noise": {}, **settings}
     rows = []
     for label, spec in settings.items():
-        result = evaluate(policy, site, weather, repeats, seed, reward, noise=spec, distribution=distribution,
-                          max_episode_steps=max_episode_steps, name=label)
+        result = evaluate(policy, site, weather, repeats, seed, reward, mode=mode, noise=spec,
+                          distribution=distribution, max_episode_steps=max_episode_steps, name=label)
         rows.append({"setting": label, "noise": _describe(spec), "mean": result.summary.loc["mean", "return"],
                      "std": result.summary.loc["std", "return"]})
     table = pd.DataFrame(rows).set_index("setting")

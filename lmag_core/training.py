@@ -33,6 +33,7 @@ import math
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -237,10 +238,13 @@ class _Season:
 
 
 def train(config: DQNConfig | None = None, out: str | Path | None = None, *, resume: str | Path | None = None,
-          episodes: int | None = None, progress: bool = True) -> Path:
+          episodes: int | None = None, progress: bool = True,
+          callback: Callable[[str, dict], bool] | None = None) -> Path:
     """Train (or with ``resume`` continue) a run; returns the run folder.
 
-    ``episodes`` overrides ``config.episodes`` (e.g. to extend a resumed run).
+    ``episodes`` overrides ``config.episodes`` (e.g. to extend a resumed run). ``callback(event, row)`` is
+    called with ``("episode", log row)`` after each season and ``("evaluation", row)`` after each greedy
+    evaluation; returning True stops training (after a final 'latest' checkpoint).
     """
     # -- 1. the run folder and its config ------------------------------------------------------------
     if resume is not None:
@@ -354,14 +358,20 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
                 bar.update(1)
                 bar.set_postfix(ret=f"{s.ret:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
                 score = s.ret
+                stop = bool(callback and callback("episode", row))
                 if config.eval_every and state.episodes_done % config.eval_every == 0:
-                    score = _greedy_evaluation(agent, config, weights, state, run_dir, elapsed())
+                    evaluation = _greedy_evaluation(agent, config, weights, state, run_dir, elapsed())
+                    score = evaluation["return"]
+                    stop = bool(callback and callback("evaluation", evaluation)) or stop
                 if (config.eval_every == 0 or state.episodes_done % config.eval_every == 0) \
                         and score > state.best_return:
                     state.best_return = score
                     save_checkpoint(run_dir, "best", agent, state=state)
-                if state.episodes_done % config.checkpoint_every == 0 or state.episodes_done == config.episodes:
+                if stop or state.episodes_done % config.checkpoint_every == 0 \
+                        or state.episodes_done == config.episodes:
                     checkpoint()
+                if stop:
+                    return run_dir
             resetting = terminations | truncations
             obs, states = next_obs, next_states
     finally:
@@ -372,7 +382,7 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
 
 
 def _greedy_evaluation(agent: Agent, config: DQNConfig, weights, state: TrainState, run_dir: Path,
-                       elapsed_s: float) -> float:
+                       elapsed_s: float) -> dict:
     """Greedy return under the training reward (mean over eval_episodes), logged to evaluations.jsonl."""
     from lmag_core.evaluation import evaluate
 
@@ -384,4 +394,4 @@ def _greedy_evaluation(agent: Agent, config: DQNConfig, weights, state: TrainSta
            **{k: float(v) for k, v in means.items()}}
     with (run_dir / EVAL_LOG).open("a") as f:
         f.write(json.dumps(row) + "\n")
-    return float(means["return"])
+    return row

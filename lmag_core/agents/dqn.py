@@ -84,8 +84,17 @@ class DQNConfig:
             raise ValueError(f"lm_mode must be one of {LM_MODES}, not {self.lm_mode!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, not {self.loss!r}")
-        for name in ("episodes", "n_envs", "buffer_size", "batch_size", "train_frequency",
-                     "target_network_frequency", "terminal_repeats", "checkpoint_every", "eval_episodes"):
+        for name in (
+            "episodes",
+            "n_envs",
+            "buffer_size",
+            "batch_size",
+            "train_frequency",
+            "target_network_frequency",
+            "terminal_repeats",
+            "checkpoint_every",
+            "eval_episodes",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if not 0.0 < self.tau <= 1.0:
@@ -109,7 +118,7 @@ class DQNConfig:
 
     def epsilon(self, episodes_done: int) -> float:
         """ε of the episode that starts after ``episodes_done`` finished ones."""
-        return max(self.epsilon_min, self.epsilon_start * self.epsilon_decay ** episodes_done)
+        return max(self.epsilon_min, self.epsilon_start * self.epsilon_decay**episodes_done)
 
     def replace(self, **changes) -> DQNConfig:
         return replace(self, **changes)
@@ -123,11 +132,15 @@ class DQNConfig:
         data = dict(data)
         version = data.pop("format_version", CONFIG_FORMAT_VERSION)
         if version != CONFIG_FORMAT_VERSION:
-            raise ValueError(f"DQNConfig format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})")
+            raise ValueError(
+                f"DQNConfig format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})"
+            )
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown DQNConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+            raise ValueError(
+                f"unknown DQNConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
         return cls(**data)
 
     def to_json(self, path: str | Path) -> Path:
@@ -166,7 +179,11 @@ class DQN:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""
         c = self.config
         target = self.td_target(samples)
-        q = self.agent.q_of(self.q_network, samples.observations).gather(1, samples.actions[:, None]).squeeze(1)
+        q = (
+            self.agent.q_of(self.q_network, samples.observations)
+            .gather(1, samples.actions[:, None])
+            .squeeze(1)
+        )
         loss = F.mse_loss(q, target) if c.loss == "mse" else F.smooth_l1_loss(q, target)
         self.optimizer.zero_grad()
         loss.backward()

@@ -42,10 +42,15 @@ class StateScaler:
 class MLPQNetwork(nn.Module):
     """Q(s, ·): ``n_inputs -> hidden_sizes (ReLU) -> n_actions``; the paper uses three layers of 256."""
 
-    def __init__(self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0
+    ) -> None:
         super().__init__()
-        self.n_inputs, self.hidden_sizes, self.n_actions = int(n_inputs), tuple(int(h) for h in hidden_sizes), n_actions
+        self.n_inputs, self.hidden_sizes, self.n_actions = (
+            int(n_inputs),
+            tuple(int(h) for h in hidden_sizes),
+            n_actions,
+        )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             layers: list[nn.Module] = []
@@ -60,8 +65,9 @@ class MLPQNetwork(nn.Module):
         return self.net(x)
 
 
-def make_online_and_target(n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25,
-                           seed: int = 0) -> tuple[MLPQNetwork, MLPQNetwork]:
+def make_online_and_target(
+    n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0
+) -> tuple[MLPQNetwork, MLPQNetwork]:
     """Two separate MLP Q-networks with equal weights (sync later with ``load_state_dict``)."""
     online = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)
     target = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)

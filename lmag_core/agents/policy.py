@@ -116,7 +116,9 @@ class Agent(ABC):
             return MLPAgent._load(directory, meta)
         if kind == "lm":
             return LMAgent._load(directory, meta)
-        raise ValueError(f"{directory / AGENT_FILE}: unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}")
+        raise ValueError(
+            f"{directory / AGENT_FILE}: unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}"
+        )
 
 
 class MLPAgent(Agent):
@@ -154,7 +156,10 @@ class MLPAgent(Agent):
         directory.mkdir(parents=True, exist_ok=True)
         meta = {**self._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed}
         (directory / AGENT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-        save_file({k: v.detach().contiguous() for k, v in self.network.state_dict().items()}, directory / MLP_WEIGHTS)
+        save_file(
+            {k: v.detach().contiguous() for k, v in self.network.state_dict().items()},
+            directory / MLP_WEIGHTS,
+        )
         return directory
 
     @classmethod
@@ -185,8 +190,10 @@ class LMAgent(Agent):
         if network is None:
             config = lm_config or LMQNetworkConfig(seq_len=seq_len)
             if config.pooling == "flatten" and config.seq_len != seq_len:
-                raise ValueError(f"flatten pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
-                                 f"got {config.seq_len}")
+                raise ValueError(
+                    f"flatten pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
+                    f"got {config.seq_len}"
+                )
             network = LMQNetwork(config)
         self.network = network
 
@@ -227,8 +234,13 @@ def make_agent(config, n_layers: int) -> Agent:
     from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
 
     lm_config = LMQNetworkConfig(
-        encoder=config.lm_encoder, mode=config.lm_mode, top_k=config.lm_top_k, pooling=config.lm_pooling,
-        seq_len=len(flat_names(n_layers)) + 2, hidden_sizes=config.lm_hidden_sizes, seed=config.seed,
+        encoder=config.lm_encoder,
+        mode=config.lm_mode,
+        top_k=config.lm_top_k,
+        pooling=config.lm_pooling,
+        seq_len=len(flat_names(n_layers)) + 2,
+        hidden_sizes=config.lm_hidden_sizes,
+        seed=config.seed,
     )
     return LMAgent(n_layers, lm_config)
 

@@ -71,7 +71,9 @@ class ReplayBuffer:
     def load_state_dict(self, tensors: dict[str, torch.Tensor], pos: int, full: bool) -> None:
         n = tensors["actions"].shape[0]
         if n > self.capacity:
-            raise ValueError(f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}")
+            raise ValueError(
+                f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}"
+            )
         for name in ("observations", "next_observations", "actions", "rewards", "dones"):
             getattr(self, name)[:n] = tensors[name].numpy()
         self.pos, self.full = int(pos), bool(full)

@@ -67,6 +67,13 @@ class Experiment:
                 return dict(zip(_LEVEL_COLUMNS, levels, strict=True))
         raise ValueError(f"FileX has no treatment {treatment}")
 
+    def cultivars(self) -> tuple[str, ...]:
+        """Cultivar IDs (INGENO) of the CULTIVARS section."""
+        found = self.section("CULTIVARS")
+        if found is None:
+            return ()
+        return tuple(ln.split()[2] for ln in found[1] if ln.strip() and not ln.startswith("@") and len(ln.split()) > 2)
+
     def simulation_option(self, key: str, column: str) -> str | None:
         """A value of the experiment's SIMULATION CONTROLS, e.g. ('ME', 'EVAPO')."""
         found = self.section("SIMULATION CONTROLS")

@@ -15,6 +15,16 @@ from .outputs import OUTPUT_FILES, Season, parse_season
 
 FILEX_NAME = "LMAG0001.MZX"
 CO2_FILE = "CO2048.WDA"
+CUL_FILE = "MZCER048.CUL"  # CERES-Maize cultivars
+
+
+def trim_cultivars(path: Path, cultivars: tuple[str, ...]) -> str:
+    """A cultivar file with its headers and comments but only the data rows of ``cultivars``."""
+    keep = []
+    for line in path.read_text(errors="replace").splitlines():
+        if not line.strip() or line[0] in "*@!$" or line.split()[0] in cultivars:
+            keep.append(line)
+    return "\n".join(keep) + "\n"
 
 
 def trim_co2(path: Path, first: int, last: int) -> str:
@@ -40,12 +50,19 @@ class DSSATRunner:
     the folder's weather directory, soil files (``*.SOL``) beside the FileX. Parallel environments each
     own a runner, so they never share files. ``close()`` removes the folder.
 
-    ``years`` (first, last) lets the runner give DSSAT a CO2 table with only those years: DSSAT
-    parses its whole 800-line CO2 history at every start (a quarter of a short run's instructions),
-    and the values it uses are the same.
+    DSSAT parses its whole CO2 history (800 lines) and maize cultivar file (260 lines) at every start,
+    a third of a short run's instructions. Given ``years`` (first, last) and ``cultivars`` (IDs), the
+    runner gives it copies with only those rows; the values it uses, and so its outputs, are the same
+    (tests compare against runs on the stock files).
     """
 
-    def __init__(self, inputs: dict[str, str | Path], timeout_s: float = 60.0, years: tuple[int, int] | None = None):
+    def __init__(
+        self,
+        inputs: dict[str, str | Path],
+        timeout_s: float = 60.0,
+        years: tuple[int, int] | None = None,
+        cultivars: tuple[str, ...] = (),
+    ):
         self.exe = find_executable()
         self.home = find_standard_data()
         self.timeout_s = timeout_s
@@ -53,7 +70,7 @@ class DSSATRunner:
         self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
         self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
         try:
-            self._standard_data(self.folder / "h", years)
+            self._standard_data(self.folder / "h", years, tuple(cultivars))
             weather = self.folder / "w"
             weather.mkdir()
             for name, content in inputs.items():
@@ -72,20 +89,26 @@ class DSSATRunner:
             self.close()
             raise
 
-    def _standard_data(self, h: Path, years: tuple[int, int] | None) -> None:
-        if years is None:
+    def _standard_data(self, h: Path, years: tuple[int, int] | None, cultivars: tuple[str, ...]) -> None:
+        if years is None and not cultivars:
             h.symlink_to(self.home, target_is_directory=True)
             return
+        trimmed = {}
+        if years is not None:
+            trimmed[("StandardData", CO2_FILE)] = trim_co2(self.home / "StandardData" / CO2_FILE, *years)
+        if cultivars:
+            trimmed[("Genotype", CUL_FILE)] = trim_cultivars(self.home / "Genotype" / CUL_FILE, cultivars)
         h.mkdir()
         for entry in self.home.iterdir():
-            if entry.name != "StandardData":
+            if entry.name not in {folder for folder, _ in trimmed}:
                 (h / entry.name).symlink_to(entry)
-        std = h / "StandardData"
-        std.mkdir()
-        for entry in (self.home / "StandardData").iterdir():
-            if entry.name.upper() != CO2_FILE:
-                (std / entry.name).symlink_to(entry)
-        (std / CO2_FILE).write_text(trim_co2(self.home / "StandardData" / CO2_FILE, *years))
+                continue
+            (h / entry.name).mkdir()
+            for item in entry.iterdir():
+                if (entry.name, item.name) not in trimmed:
+                    (h / entry.name / item.name).symlink_to(item)
+        for (folder, name), text in trimmed.items():
+            (h / folder / name).write_text(text)
 
     def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None, treatment: int = 1) -> Season:
         """Simulate one season from a FileX text; raises DSSATRunError with DSSAT's own message."""

@@ -1,0 +1,153 @@
+"""DQN config, replay, agents and updates on real DSSAT observations; determinism of whole runs."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lmag_core import DSSATMaizeEnv
+from lmag_core.agents.dqn import DQN, DQNConfig
+from lmag_core.agents.policy import Agent, LMAgent, MLPAgent, make_agent
+from lmag_core.agents.replay import ReplayBuffer, ReplaySamples
+from lmag_core.training import EPISODE_LOG, checkpoint_dir, read_log, train
+
+
+@pytest.fixture(scope="module")
+def observations():
+    """A few real observations from the embedded Florida site (9 soil layers)."""
+    env = DSSATMaizeEnv(site="florida")
+    obs, _ = env.reset(seed=0)
+    out = [obs]
+    for a in (0, 7, 0, 24, 3, 0, 0, 12):
+        obs, *_ = env.step(a)
+        out.append(obs)
+    env.close()
+    return out
+
+
+def test_defaults_are_the_papers_reference_code():
+    c = DQNConfig()
+    assert (c.buffer_size, c.batch_size, c.gamma, c.train_frequency, c.target_network_frequency) == (
+        100_000, 512, 0.99, 16, 128)
+    assert (c.learning_rate, c.loss, c.grad_clamp, c.tau, c.double_dqn) == (1e-5, "mse", 1.0, 1.0, False)
+    assert (c.epsilon_start, c.epsilon_decay, c.terminal_repeats) == (1.0, 0.994, 8)
+    m = DQNConfig.for_agent("mlp")
+    assert (m.agent, m.batch_size, m.train_frequency, m.target_network_frequency) == ("mlp", 1024, 4, 120)
+    assert m.mlp_hidden_sizes == (256, 256, 256)
+    assert c.epsilon(0) == 1.0 and c.epsilon(1) == pytest.approx(0.994)
+    assert c.replace(epsilon_min=0.2).epsilon(1000) == 0.2
+
+
+def test_config_json_round_trip_and_unknown_keys(tmp_path):
+    c = DQNConfig.for_agent("mlp", seed=3, mlp_hidden_sizes=(64,) * 5, reward="0.158,0.79,1.1,0")
+    back = DQNConfig.from_json(c.to_json(tmp_path / "config.json"))
+    assert back == c and back.mlp_hidden_sizes == (64,) * 5
+    data = json.loads((tmp_path / "config.json").read_text())
+    assert data["format_version"] == 1
+    data["learning_rat"] = 1e-3
+    with pytest.raises(ValueError, match="unknown DQNConfig keys: learning_rat"):
+        DQNConfig.from_dict(data)
+    with pytest.raises(ValueError):
+        DQNConfig(loss="l1")
+    with pytest.raises(ValueError):
+        DQNConfig(tau=0.0)
+
+
+def test_replay_buffer_samples_and_round_trip():
+    buf = ReplayBuffer(4, 3, seed=0)
+    for i in range(6):  # wraps around: keeps the last 4
+        buf.add(np.full(3, i, np.float32), i, float(i), np.full(3, i + 1, np.float32), i == 5)
+    assert len(buf) == 4 and buf.full
+    s = buf.sample(32)
+    assert isinstance(s, ReplaySamples)
+    assert set(s.actions.tolist()) <= {2, 3, 4, 5}
+    assert torch.equal(s.observations[:, 0].long(), s.actions) and torch.equal(s.dones, (s.actions == 5).float())
+    other = ReplayBuffer(4, 3, seed=99)
+    other.load_state_dict(buf.state_dict(), buf.pos, buf.full)
+    other.load_counters(json.loads(json.dumps(buf.counters())))  # counters survive JSON
+    a, b = buf.sample(8), other.sample(8)
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_mlp_agent_scaling_interface_and_save_load(tmp_path, observations):
+    agent = MLPAgent(9, hidden_sizes=(32,) * 5, seed=1)  # the 5-layer ablation
+    assert len([m for m in agent.network.modules() if isinstance(m, torch.nn.Linear)]) == 6
+    states = agent.preprocess_batch(observations)
+    assert states.shape == (len(observations), 25) and states.dtype == np.float32
+    assert np.all(states >= -1e-6) and np.all(states <= 1 + 1e-6)  # real values lie inside the schema ranges
+    i = agent.state_names.index("dap")
+    assert states[-1, i] == pytest.approx(float(observations[-1]["dap"]) / 300)
+    q = agent.q_values(observations[0])
+    assert q.shape == (25,) and agent.act(observations[0]) == int(np.argmax(q))
+    assert agent.action_format == "discrete"
+    loaded = Agent.load(agent.save(tmp_path / "agent"))
+    assert isinstance(loaded, MLPAgent) and loaded.hidden_sizes == (32,) * 5
+    assert np.allclose(loaded.q_values(observations[3]), agent.q_values(observations[3]))
+
+
+def test_lm_agent_reads_compact_text_and_saves(tmp_path, observations):
+    config = DQNConfig(agent="lm", lm_mode="frozen", seed=2)
+    agent = make_agent(config, 9)
+    assert isinstance(agent, LMAgent)
+    ids = agent.preprocess_batch(observations)
+    assert ids.shape == (len(observations), 27) and ids.dtype == np.int64  # [CLS] + 25 values + [SEP]
+    q = agent.q_values(observations[1])
+    assert q.shape == (25,)
+    loaded = Agent.load(agent.save(tmp_path / "lm-agent"))
+    assert isinstance(loaded, LMAgent) and loaded.network.config.mode == "frozen"
+    assert np.allclose(loaded.q_values(observations[1]), q, atol=1e-5)
+
+
+def _batch(agent, observations, seed=0):
+    rng = np.random.default_rng(seed)
+    states = agent.preprocess_batch(observations)
+    n = len(states) - 1
+    return ReplaySamples(
+        observations=torch.from_numpy(states[:-1]), actions=torch.from_numpy(rng.integers(0, 25, n)),
+        next_observations=torch.from_numpy(states[1:]),
+        rewards=torch.from_numpy(rng.normal(0, 100, n).astype(np.float32)),
+        dones=torch.from_numpy((np.arange(n) == n - 1).astype(np.float32)),
+    )
+
+
+@pytest.mark.parametrize("options", [{}, {"double_dqn": True, "loss": "huber"}, {"tau": 0.5}])
+def test_update_moves_online_only_until_target_sync(observations, options):
+    config = DQNConfig.for_agent("mlp", learning_rate=1e-3, **options)
+    agent = make_agent(config, 9)
+    dqn = DQN(agent, config)
+    assert dqn.target_network is not agent.network
+    assert not {id(p) for p in dqn.target_network.parameters()} & {id(p) for p in agent.network.parameters()}
+    target_before = {k: v.clone() for k, v in dqn.target_network.state_dict().items()}
+    online_before = {k: v.clone() for k, v in agent.network.state_dict().items()}
+    stats = dqn.update(_batch(agent, observations))
+    assert np.isfinite(stats["loss"]) and stats["loss"] > 0
+    for p in agent.trainable_parameters():  # every gradient clamped to [-1, 1]
+        assert p.grad.abs().max() <= 1.0
+    online = agent.network.state_dict()
+    assert any(not torch.equal(online[k], online_before[k]) for k in online)
+    assert all(torch.equal(v, target_before[k]) for k, v in dqn.target_network.state_dict().items())
+    dqn.sync_target()
+    for k, v in dqn.target_network.state_dict().items():
+        expected = online[k] if config.tau == 1.0 else target_before[k] + 0.5 * (online[k] - target_before[k])
+        assert torch.allclose(v, expected)
+
+
+def _tiny(seed, **kw):
+    return DQNConfig.for_agent("mlp", site="florida", seed=seed, episodes=3, max_episode_steps=12,
+                               buffer_size=300, batch_size=16, train_frequency=4, target_network_frequency=8,
+                               learning_rate=1e-3, epsilon_decay=0.7, checkpoint_every=3, **kw)
+
+
+def test_same_seed_same_run(tmp_path):
+    """Two runs with one seed give identical actions (hence amounts), returns, losses and weights."""
+    runs = [train(_tiny(5), tmp_path / f"run{i}", progress=False) for i in range(2)]
+    other = train(_tiny(6), tmp_path / "other", progress=False)
+    logs = [read_log(r / EPISODE_LOG) for r in (*runs, other)]
+    keys = ("return", "n_kg_ha", "irrigation_mm", "loss", "q", "updates")
+    strip = [[{k: row[k] for k in keys} for row in log] for log in logs]
+    assert strip[0] == strip[1]
+    assert strip[0] != strip[2]  # a different seed explores differently
+    assert all(row["updates"] > 0 for row in logs[0][1:])
+    weights = [Agent.load(checkpoint_dir(r, "latest") / "agent").network.state_dict() for r in runs]
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
