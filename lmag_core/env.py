@@ -19,7 +19,7 @@ from gymnasium import spaces
 from . import actions as act
 from .baselines import make_baseline
 from .dssat.filex import Management, write_filex
-from .dssat.outputs import Season
+from .dssat.outputs import SimulatedSeason
 from .dssat.runner import DSSATRunner
 from .dssat.sites import WEATHER_MODES, SeasonSetup, get_site, season_setup
 from .rewards import PRESETS, RewardWeights, as_weights
@@ -139,7 +139,7 @@ class DSSATMaizeEnv(gym.Env):
                     "amir": spaces.Box(0.0, 200.0, shape=(1,), dtype=np.float32),
                 }
             )
-        self._season: Season | None = None
+        self._season: SimulatedSeason | None = None
         self._management = Management()
         self.day = 0
         self.cumulative_n_kg_ha = self.cumulative_irrigation_mm = 0.0
@@ -173,7 +173,7 @@ class DSSATMaizeEnv(gym.Env):
         self._setting = setting
         self._null_season = None
 
-    def _run(self, management: Management, end: dt.date | None) -> Season:
+    def _run(self, management: Management, end: dt.date | None) -> SimulatedSeason:
         setup = self._setup
         controls = setup.controls
         if end is not None:
@@ -311,7 +311,7 @@ class DSSATMaizeEnv(gym.Env):
         return self._season.date(self.day)
 
     @property
-    def season(self) -> Season:
+    def season(self) -> SimulatedSeason:
         """The DSSAT season the current observation was read from (days up to now are final)."""
         return self._season
 

@@ -64,7 +64,7 @@ def read_stages(path: Path, start: dt.date) -> list[tuple[dt.date, int]]:
 
 
 @dataclass
-class Season:
+class SimulatedSeason:
     """Daily observation variables of one DSSAT run, one row per day of simulation (DAS 1, 2, ...)."""
 
     start: dt.date
@@ -98,7 +98,7 @@ def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[st
     return out
 
 
-def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> Season:
+def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> SimulatedSeason:
     """Read one run's outputs from ``folder``; the season lasts until the last PlantGro day."""
     pg_cols, pg = read_daily(folder / "PlantGro.OUT")
     if len(pg) == 0:
@@ -159,4 +159,4 @@ def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> Se
         # A harvest date forced after maturity keeps the crop in the field: the season ends at maturity.
         cut = maturity[0] + 1
         values = {k: v[:cut] for k, v in values.items()}
-    return Season(start, values, matured, forced_end)
+    return SimulatedSeason(start, values, matured, forced_end)

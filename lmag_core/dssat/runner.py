@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..errors import DSSATRunError
 from .executable import find_executable, find_standard_data
-from .outputs import OUTPUT_FILES, Season, parse_season
+from .outputs import OUTPUT_FILES, SimulatedSeason, parse_season
 
 FILEX_NAME = "LMAG0001.MZX"
 CO2_FILE = "CO2048.WDA"
@@ -110,7 +110,7 @@ class DSSATRunner:
         for (folder, name), text in trimmed.items():
             (h / folder / name).write_text(text)
 
-    def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None, treatment: int = 1) -> Season:
+    def run(self, filex: str, start: dt.date, forced_end: dt.date | None = None, treatment: int = 1) -> SimulatedSeason:
         """Simulate one season from a FileX text; raises DSSATRunError with DSSAT's own message."""
         if not self.folder.exists():
             raise DSSATRunError("this DSSAT runner was closed; create a new environment")
