@@ -29,7 +29,7 @@ setup: $(VENV)/.installed
 lab: setup
 	@echo "JupyterLab on http://127.0.0.1:$(PORT)/lab (Ctrl-C to stop)"
 	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
-	  --ServerApp.token='' --ServerApp.root_dir=notebooks
+	  --ServerApp.token='' --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
 
 lint: setup
 	$(VENV)/bin/ruff check .
