@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Variable:
@@ -100,3 +102,15 @@ def flat_names(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple
         else:
             out.append(name)
     return tuple(out)
+
+
+def bounds(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple[np.ndarray, np.ndarray]:
+    """Normalisation ranges (low, high) of the flattened state, in :func:`flat_names` order."""
+    lows: list[float] = []
+    highs: list[float] = []
+    for name in names:
+        var = variable(name)
+        repeat = n_layers if var.per_layer else 1
+        lows += [var.low] * repeat
+        highs += [var.high] * repeat
+    return np.asarray(lows, dtype=np.float64), np.asarray(highs, dtype=np.float64)

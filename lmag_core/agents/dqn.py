@@ -11,16 +11,14 @@ The config is data: ``to_json``/``from_json`` round-trip it with a version stamp
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field, fields, replace
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import torch
 import torch.nn.functional as F
 
 from lmag_core.agents.replay import ReplaySamples
+from lmag_core.config import JSONConfig
 
-CONFIG_FORMAT_VERSION = 1
 LOSSES = ("mse", "huber")
 LM_MODES = ("full", "top-k", "frozen")
 
@@ -29,7 +27,7 @@ MLP_OVERRIDES = {"agent": "mlp", "batch_size": 1024, "train_frequency": 4, "targ
 
 
 @dataclass
-class DQNConfig:
+class DQNConfig(JSONConfig):
     """A training run: environment, agent and DQN hyperparameters (defaults: the paper's LM reference code)."""
 
     # environment
@@ -123,34 +121,6 @@ class DQNConfig:
     def replace(self, **changes) -> DQNConfig:
         return replace(self, **changes)
 
-    # configuration as data --------------------------------------------------------------------------
-    def to_dict(self) -> dict:
-        return {"format_version": CONFIG_FORMAT_VERSION, **asdict(self)}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> DQNConfig:
-        data = dict(data)
-        version = data.pop("format_version", CONFIG_FORMAT_VERSION)
-        if version != CONFIG_FORMAT_VERSION:
-            raise ValueError(
-                f"DQNConfig format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})"
-            )
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown DQNConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**data)
-
-    def to_json(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-        return path
-
-    @classmethod
-    def from_json(cls, path: str | Path) -> DQNConfig:
-        return cls.from_dict(json.loads(Path(path).read_text()))
 
 
 class DQN:

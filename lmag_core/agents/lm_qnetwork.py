@@ -32,7 +32,7 @@ import copy
 import json
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,17 +40,17 @@ import torch
 from torch import nn
 
 from lmag_core.agents.lm_models import MINILM, Backbone, layer_mask, load_encoder, run_layer
+from lmag_core.config import JSONConfig
 
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean")
-CONFIG_FORMAT_VERSION = 1
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 BACKBONE_DIR = "backbone"
 
 
 @dataclass
-class LMQNetworkConfig:
+class LMQNetworkConfig(JSONConfig):
     """Hyperparameters of an LM Q-network; defaults are the paper's architecture on the offline MiniLM."""
 
     encoder: str = MINILM  # encoder name or local folder, resolved by load_encoder
@@ -75,26 +75,6 @@ class LMQNetworkConfig:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if any(h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
-
-    def to_dict(self) -> dict:
-        return {"format_version": CONFIG_FORMAT_VERSION, **asdict(self)}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> LMQNetworkConfig:
-        """Inverse of ``to_dict``; unknown keys or another format version raise ValueError."""
-        data = dict(data)
-        version = data.pop("format_version", CONFIG_FORMAT_VERSION)
-        if version != CONFIG_FORMAT_VERSION:
-            raise ValueError(
-                f"config format version {version} is not supported (expected {CONFIG_FORMAT_VERSION})"
-            )
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown LMQNetworkConfig keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**data)
 
 
 class FeatureCache:

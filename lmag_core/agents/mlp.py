@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from lmag_core.text.normaliser import flatten
-from lmag_core.variables import STATE_VARIABLES, variable
+from lmag_core.variables import STATE_VARIABLES, bounds
 
 
 class StateScaler:
@@ -22,14 +22,8 @@ class StateScaler:
 
     def __init__(self, n_layers: int, names: Sequence[str] = STATE_VARIABLES) -> None:
         self.names, self.n_layers = tuple(names), int(n_layers)
-        lows, highs = [], []
-        for name in self.names:
-            var = variable(name)
-            repeat = self.n_layers if var.per_layer else 1
-            lows += [var.low] * repeat
-            highs += [var.high] * repeat
-        self.low = np.asarray(lows, dtype=np.float64)
-        self.span = np.asarray(highs, dtype=np.float64) - self.low
+        self.low, high = bounds(self.n_layers, self.names)
+        self.span = high - self.low
 
     @property
     def size(self) -> int:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, flat_names, variable
+from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, bounds, flat_names, variable
 
 Observation = Mapping[str, np.ndarray]
 
@@ -79,14 +79,7 @@ class Normaliser:
             self.flat_names: tuple[str, ...] = ()
             return
         self.flat_names = flat_names(self.n_layers, self.names)
-        lows, highs = [], []
-        for name in self.names:
-            var = variable(name)
-            repeat = self.n_layers if var.per_layer else 1
-            lows += [var.low] * repeat
-            highs += [var.high] * repeat
-        self._low = np.asarray(lows, dtype=np.float64)
-        self._high = np.asarray(highs, dtype=np.float64)
+        self._low, self._high = bounds(self.n_layers, self.names)
 
     @property
     def size(self) -> int:
