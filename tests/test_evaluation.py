@@ -80,3 +80,15 @@ def test_noise_study_table6_shape_and_clean_reference():
     for label in settings:
         assert table.loc[label, "decrease_pct"] == pytest.approx(100 * (clean - table.loc[label, "mean"]) / abs(clean))
     assert table.loc["combined", "noise"].startswith("sw ±0.02")
+
+
+@needs_data
+@pytest.mark.parametrize("site", ["florida-1982", "zaragoza-1995"])
+def test_every_baseline_has_finite_rewards_on_both_sites(site):
+    from lmag_core import available_baselines
+
+    for name in available_baselines():
+        row = evaluate(make_baseline(name), site=site, episodes=1, seed=0).episodes.iloc[0]
+        for column in ("RF1", "RF2", "RF3", "RF4", "RF5", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha"):
+            assert np.isfinite(row[column]), (site, name, column)
+        assert row["yield_kg_ha"] > 0, (site, name)

@@ -13,6 +13,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, load_policy, make_agent
 from lmag_core.agents.replay import ReplayBuffer
@@ -124,3 +125,20 @@ def test_sigkill_mid_training_then_resume_logs_each_episode_once(tmp_path):
     assert state["episodes_done"] == episodes and state["sessions"] == 2
     assert log[-1]["epsilon"] == pytest.approx(0.994 ** (episodes - 1))  # ε continues where it stopped
     assert all(math.isfinite(r["return"]) for r in log)
+
+
+@pytest.mark.parametrize("mode", ["full", "top-k", "frozen"])
+def test_lm_agent_trains_checkpoints_and_resumes_in_each_mode(tmp_path, mode):
+    """Each LM mode end to end on the real MiniLM and DSSAT: log, checkpoints, then resume one more season."""
+    config = DQNConfig(site="florida", agent="lm", lm_mode=mode, episodes=2, max_episode_steps=6,
+                       buffer_size=100, batch_size=4, train_frequency=2, target_network_frequency=4,
+                       checkpoint_every=1, seed=0)
+    run = train(config, tmp_path / "run", progress=False)
+    log = read_log(run / EPISODE_LOG)
+    assert [r["episode"] for r in log] == [0, 1]
+    assert log[-1]["updates"] > 0 and np.isfinite(log[-1]["loss"])
+    assert checkpoint_dir(run, "latest").name.endswith("ep000002")
+    train(resume=run, episodes=3, progress=False)
+    assert [r["episode"] for r in read_log(run / EPISODE_LOG)] == [0, 1, 2]
+    agent = load_policy(run, which="latest")
+    assert agent.q_values(DSSATMaizeEnv(site="florida").reset(seed=0)[0]).shape == (25,)
