@@ -67,6 +67,22 @@ class Experiment:
                 return dict(zip(_LEVEL_COLUMNS, levels, strict=True))
         raise ValueError(f"FileX has no treatment {treatment}")
 
+    def soil_ids(self) -> tuple[str, ...]:
+        """Soil profile IDs (ID_SOIL) of the FIELDS section."""
+        found = self.section("FIELDS")
+        ids, header = [], None
+        for line in found[1] if found else []:
+            if line.startswith("@L ID_FIELD"):
+                header = line.split()
+            elif header and line.strip() and not line.startswith("@") and "ID_SOIL" in header:
+                tokens = line.split()
+                i = header.index("ID_SOIL")
+                if i < len(tokens):
+                    ids.append(tokens[i])
+            elif line.startswith("@"):
+                header = None
+        return tuple(ids)
+
     def cultivars(self) -> tuple[str, ...]:
         """Cultivar IDs (INGENO) of the CULTIVARS section."""
         found = self.section("CULTIVARS")

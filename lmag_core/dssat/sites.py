@@ -89,11 +89,13 @@ class Site:
             return Experiment.parse(embedded.experiment_text(self.figures))
         return Experiment.parse(find_data_file(self.experiment).read_text(errors="replace"))
 
-    def soil_input(self) -> dict[str, str | Path]:
+    def soil_input(self, profiles: tuple[str, ...] = ()) -> dict[str, str | Path]:
+        """The soil file; with ``profiles`` only those profiles (DSSAT scans the file up to the profile)."""
         if self.embedded:
             return {"SOIL.SOL": embedded.soil_text(self.figures["soil"])}
         path = find_data_file(self.soil)
-        return {path.name: path}
+        text = extract_profiles(path.read_text(errors="replace"), profiles) if profiles else None
+        return {path.name: text or path}
 
     def climate_input(self) -> dict[str, str | Path]:
         if self.embedded:
@@ -118,6 +120,23 @@ class Site:
 
     def weather_path(self, year: int) -> Path:
         return find_data_file(f"Weather/{self.weather_station}{year % 100:02d}01.WTH")
+
+
+def extract_profiles(text: str, profiles: tuple[str, ...]) -> str | None:
+    """The soil file's header and only the named profiles; None if one is not in the file."""
+    lines = text.splitlines()
+    out = [lines[0]] if lines and lines[0].startswith("*SOILS") else []
+    keep, found = False, set()
+    for line in lines:
+        if line.startswith("*"):
+            pid = line[1:].split(maxsplit=1)[0] if line[1:].strip() else ""
+            keep = pid in profiles
+            if keep:
+                found.add(pid)
+                out.append("")
+        if keep:
+            out.append(line)
+    return "\n".join(out) + "\n" if found == set(profiles) else None
 
 
 def _covers(path: Path, first_doy: int, last_doy: int) -> bool:
@@ -198,7 +217,7 @@ def season_setup(site: Site, weather: str, start_offset_days: int, year: int | N
             f"site {site.name!r} offers weather modes {list(site.weather_modes)}, not {weather!r}"
         )
     exp = site.load_experiment()
-    inputs = site.soil_input()
+    inputs = site.soil_input(exp.soil_ids())
     sdate = exp.simulation_option("GE", "SDATE")
     ic = exp.section("INITIAL CONDITIONS")
     ic_date = next(
