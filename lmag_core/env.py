@@ -259,7 +259,8 @@ class DSSATMaizeEnv(gym.Env):
             horizon = 1
         else:
             gap = day - self._last_event_day if (acted and self._last_event_day is not None) else None
-            horizon = max(2, 2 * gap) if gap is not None else None
+            # acting daily: the next run will be needed tomorrow anyway; otherwise cover twice the gap
+            horizon = (1 if gap == 1 else 2 * gap) if gap is not None else None
             if horizon is None:
                 return None
         return self._season.date(day + horizon)
