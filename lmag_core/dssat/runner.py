@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import datetime as dt
 import os
 import shutil
@@ -14,6 +15,13 @@ from .executable import find_executable, find_standard_data
 from .outputs import OUTPUT_FILES, SimulatedSeason, parse_season
 
 FILEX_NAME = "LMAG0001.MZX"
+_OPEN_FOLDERS: set[Path] = set()  # removed at interpreter exit if close() was never called
+
+
+@atexit.register
+def _remove_open_folders() -> None:
+    for folder in list(_OPEN_FOLDERS):
+        shutil.rmtree(folder, ignore_errors=True)
 CO2_FILE = "CO2048.WDA"
 CUL_FILE = "MZCER048.CUL"  # CERES-Maize cultivars
 
@@ -68,6 +76,7 @@ class DSSATRunner:
         self.timeout_s = timeout_s
         # DSSAT truncates long paths (80 characters): keep the folder name short.
         self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
+        _OPEN_FOLDERS.add(self.folder)
         self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
         try:
             self._standard_data(self.folder / "h", years, tuple(cultivars))
@@ -159,6 +168,7 @@ class DSSATRunner:
 
     def close(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
+        _OPEN_FOLDERS.discard(self.folder)
 
     def __enter__(self) -> DSSATRunner:
         return self
