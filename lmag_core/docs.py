@@ -9,33 +9,14 @@ from .actions import IRRIGATION_LEVELS, N_LEVELS
 from .baselines import BASELINES
 from .dssat.sites import available_sites, get_site
 from .rewards import PRESET_DESCRIPTIONS, PRESETS
-from .variables import NORMALISED_MAX, VARIABLES
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.4g}"
-
-
-def observation_table() -> str:
-    rows = [
-        "| name | description | unit | DSSAT source (file, column) | normalisation range | one step |",
-        "|---|---|---|---|---|---|",
-    ]
-    for v in VARIABLES:
-        name = f"{v.name}1..{v.name}N" if v.per_layer else v.name
-        state = "" if v.in_state else " *(extra)*"
-        rows.append(
-            f"| `{name}`{state} | {v.description} | {v.unit} | {v.source} | "
-            f"[{_fmt(v.low)}, {_fmt(v.high)}] | {_fmt(v.resolution)} {v.unit} |"
-        )
-    return "\n".join(rows)
+from .variables import NORMALISED_MAX, fmt_number, observation_table
 
 
 def action_table() -> str:
-    head = "| N (kg N/ha) \\ W (mm) | " + " | ".join(_fmt(w) for w in IRRIGATION_LEVELS) + " |"
+    head = "| N (kg N/ha) \\ W (mm) | " + " | ".join(fmt_number(w) for w in IRRIGATION_LEVELS) + " |"
     rows = [head, "|---" * (len(IRRIGATION_LEVELS) + 1) + "|"]
     for i, n in enumerate(N_LEVELS):
-        rows.append(f"| **{_fmt(n)}** | " + " | ".join(str(5 * j + i) for j in range(len(IRRIGATION_LEVELS))) + " |")
+        rows.append(f"| **{fmt_number(n)}** | " + " | ".join(str(5 * j + i) for j in range(len(IRRIGATION_LEVELS))) + " |")
     return "\n".join(rows)
 
 

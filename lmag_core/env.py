@@ -23,17 +23,11 @@ from .dssat.outputs import SimulatedSeason
 from .dssat.runner import DSSATRunner
 from .dssat.sites import WEATHER_MODES, SeasonSetup, get_site, season_setup
 from .rewards import PRESETS, RewardWeights, as_weights
-from .variables import VARIABLES
+from .variables import VARIABLES, observation_table
 
 MODES = ("all", "fertilization", "irrigation")
 LOOKAHEADS = ("adaptive", "maturity", "next-day")
 GYM_DSSAT_START_OFFSET_DAYS = 28  # Gym-DSSAT starts the simulation four weeks before the experiment does
-
-
-def _observation_table() -> str:
-    rows = ["| name | description | unit | DSSAT source |", "|---|---|---|---|"]
-    rows += [f"| {v.name} | {v.description} | {v.unit} | {v.source} |" for v in VARIABLES]
-    return "\n".join(rows)
 
 
 class DSSATMaizeEnv(gym.Env):
@@ -286,7 +280,8 @@ class DSSATMaizeEnv(gym.Env):
             "cumulative_n_kg_ha": self.cumulative_n_kg_ha,
             "cumulative_irrigation_mm": self.cumulative_irrigation_mm,
             "rewards": rewards,
-            "grain_yield_kg_ha": float(s.values["grnwt"][self.day]) if terminated else None,
+            # Y·[harvest at t] of the reward: the grain yield on the harvest step, 0 on every other day
+            "grain_yield_kg_ha": float(s.values["grnwt"][self.day]) if terminated else 0.0,
             "dssat_runs": self.dssat_runs - self._runs_at_reset,  # this episode's DSSAT executions
             "weather": self._setting[0],
             "year": self._setup.year,
@@ -322,4 +317,4 @@ class DSSATMaizeEnv(gym.Env):
         return self._management
 
 
-DSSATMaizeEnv.__doc__ = DSSATMaizeEnv.__doc__.replace("{observations}", _observation_table())
+DSSATMaizeEnv.__doc__ = DSSATMaizeEnv.__doc__.replace("{observations}", observation_table())

@@ -31,7 +31,6 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from lmag_core import actions as act
 from lmag_core.rewards import PRESETS, RewardWeights, as_weights
 from lmag_core.variables import variable
 
@@ -165,17 +164,13 @@ def run_season(policy, env: gym.Env, seed: int, reward: RewardWeights | None = N
     """One greedy season of ``policy`` in ``env``; the row of totals."""
     obs, info = env.reset(seed=seed)
     policy.reset()
-    runs0 = info["dssat_runs"]
     row = {"seed": seed, "n_kg_ha": 0.0, "irrigation_mm": 0.0, "yield_kg_ha": np.nan, "leaching_kg_ha": 0.0,
            **dict.fromkeys(PRESETS, 0.0), "steps": 0}
     if reward is not None:
         row["return"] = 0.0
     done = False
     while not done:
-        action = policy.act(obs)
-        if getattr(policy, "action_format", "discrete") == "discrete":
-            act.decode(action)  # fail early on an invalid action
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
         true_obs = getattr(env, "true_observation", None) or obs
         leached = float(true_obs["tleachd"])
         n, w = info["n_kg_ha"], info["irrigation_mm"]
@@ -187,10 +182,10 @@ def run_season(policy, env: gym.Env, seed: int, reward: RewardWeights | None = N
         if terminated:
             row["yield_kg_ha"] = info["grain_yield_kg_ha"]
         if reward is not None:
-            row["return"] += reward.reward(info["grain_yield_kg_ha"] or 0.0, n, w, leached)
+            row["return"] += reward.reward(info["grain_yield_kg_ha"], n, w, leached)
         row["steps"] += 1
         done = terminated or truncated
-    row["dssat_runs"] = info["dssat_runs"] - runs0
+    row["dssat_runs"] = info["dssat_runs"]  # the env counts this episode's runs
     return row
 
 

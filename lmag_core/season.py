@@ -149,7 +149,7 @@ class DayRecord:
     n_kg_ha: float  # applied on this day (decided the day before)
     irrigation_mm: float
     leached_kg_ha: float  # nitrate leached on this day
-    grain_yield_kg_ha: float | None  # at harvest only
+    grain_yield_kg_ha: float  # on the harvest day; 0 on every other day
     cumulative_n_kg_ha: float
     cumulative_irrigation_mm: float
     rewards: dict[str, float]  # this step's reward under each preset
@@ -157,7 +157,7 @@ class DayRecord:
 
     def reward(self, weights: RewardWeights) -> float:
         """This step's reward under ``weights`` (recomputed from the recorded terms)."""
-        return weights.reward(self.grain_yield_kg_ha or 0.0, self.n_kg_ha, self.irrigation_mm, self.leached_kg_ha)
+        return weights.reward(self.grain_yield_kg_ha, self.n_kg_ha, self.irrigation_mm, self.leached_kg_ha)
 
 
 @dataclass
@@ -297,7 +297,7 @@ class Season:
         out = {
             "n_kg_ha": last.cumulative_n_kg_ha,
             "irrigation_mm": last.cumulative_irrigation_mm,
-            "yield_kg_ha": float(last.grain_yield_kg_ha) if last.grain_yield_kg_ha is not None else float("nan"),
+            "yield_kg_ha": float(last.grain_yield_kg_ha) if self.terminated else float("nan"),
         }
         for key in PRESETS:
             out[key] = float(sum(r.rewards[key] for r in self.history[1:]))

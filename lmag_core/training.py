@@ -103,32 +103,10 @@ def _cut_log(path: Path, episodes_done: int) -> None:
 
 
 # -- environments ---------------------------------------------------------------------------------------
-class _NumericYield(gym.Wrapper):
-    """``info['grain_yield_kg_ha']`` as NaN instead of None before harvest.
-
-    Vector envs batch an info key into an array typed by the first env's value; a float from one env and
-    None from another would not fit one array.
-    """
-
-    @staticmethod
-    def _fix(info: dict) -> dict:
-        if info.get("grain_yield_kg_ha") is None:
-            info = {**info, "grain_yield_kg_ha": math.nan}
-        return info
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        return obs, self._fix(info)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, self._fix(info)
-
-
 def _make_env(site: str, weather: str | None, env_mode: str, reward: str, max_episode_steps: int | None) -> gym.Env:
     from lmag_core.env import DSSATMaizeEnv
 
-    env = _NumericYield(DSSATMaizeEnv(site=site, weather=weather, mode=env_mode, reward=reward))
+    env = DSSATMaizeEnv(site=site, weather=weather, mode=env_mode, reward=reward)
     if max_episode_steps is not None:
         env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
     return env
@@ -343,7 +321,7 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
                 row = {
                     "episode": state.episodes_done, "return": s.ret, "n_kg_ha": s.n_kg_ha,
                     "irrigation_mm": s.irrigation_mm,
-                    "yield_kg_ha": None if yield_kg_ha is None else float(yield_kg_ha),
+                    "yield_kg_ha": yield_kg_ha,
                     "leaching_kg_ha": s.leaching_kg_ha, "epsilon": epsilon, "steps": s.steps,
                     "dssat_runs": int(infos["dssat_runs"][i]) - s.dssat_runs_start,
                     "wall_s": time.time() - s.start_s, "elapsed_s": elapsed(), "global_step": state.global_step,

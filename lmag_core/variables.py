@@ -114,3 +114,22 @@ def bounds(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple[np.
         lows += [var.low] * repeat
         highs += [var.high] * repeat
     return np.asarray(lows, dtype=np.float64), np.asarray(highs, dtype=np.float64)
+
+
+def fmt_number(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def observation_table() -> str:
+    rows = [
+        "| name | description | unit | DSSAT source (file, column) | normalisation range | one step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v in VARIABLES:
+        name = f"{v.name}1..{v.name}N" if v.per_layer else v.name
+        state = "" if v.in_state else " *(extra)*"
+        rows.append(
+            f"| `{name}`{state} | {v.description} | {v.unit} | {v.source} | "
+            f"[{fmt_number(v.low)}, {fmt_number(v.high)}] | {fmt_number(v.resolution)} {v.unit} |"
+        )
+    return "\n".join(rows)

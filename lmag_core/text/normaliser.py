@@ -258,19 +258,3 @@ def clip_report(observations: Iterable[Observation], names: Sequence[str] = STAT
             )
         )
     return ClipReport(tuple(rows))
-
-
-def normalisation_table(names: Sequence[str] = STATE_VARIABLES) -> str:
-    """Markdown table of the normalisation (variable, description, unit, range, one step), from the schema."""
-    lines = [
-        "| variable | description | unit | range [low, high] | resolution (one step of 300) |",
-        "|---|---|---|---|---|",
-    ]
-    for name in names:
-        var = variable(name)
-        layers = " (per soil layer)" if var.per_layer else ""
-        description = var.description.split(":")[0]
-        lines.append(
-            f"| `{name}` | {description}{layers} | {var.unit} | [{var.low:g}, {var.high:g}] | {var.resolution:.4g} |"
-        )
-    return "\n".join(lines)
