@@ -15,6 +15,7 @@ from lmag_core.agents import (
     load_encoder,
     make_online_and_target,
 )
+from lmag_core.agents.lm_models import Backbone, layer_mask, run_layer, run_layer_first_token
 from lmag_core.agents.lm_qnetwork import FeatureCache
 from lmag_core.errors import ModelNotAvailableError
 from lmag_core.text import make_encoder
@@ -211,6 +212,55 @@ def test_variable_length_text_with_cls_and_mean_pooling(minilm, pooling):
             n = int(mask[i].sum())
             alone = net.q_values(ids[i : i + 1, :n])
             np.testing.assert_allclose(alone[0], batch_q[i], atol=1e-5)
+
+
+def tiny_distilbert() -> DistilBertModel:
+    torch.manual_seed(0)
+    return DistilBertModel(DistilBertConfig(vocab_size=30522, dim=32, n_layers=2, n_heads=2, hidden_dim=64))
+
+
+@pytest.mark.parametrize("family", ["bert", "distilbert"])
+def test_first_token_layer_equals_the_full_layer_at_cls(minilm, family):
+    model = minilm if family == "bert" else tiny_distilbert()
+    backbone = Backbone(model)
+    pad_ids, pad_mask = descriptive_batch(3)
+    ids, mask = torch.as_tensor(pad_ids), torch.as_tensor(pad_mask)
+    with torch.no_grad():
+        hidden = backbone.embeddings(ids)
+        for attention in (layer_mask(backbone.config, hidden, mask), None):  # padded, and no mask at all
+            for layer in backbone.layers:
+                layer.eval()
+                full = run_layer(layer, hidden, attention)[:, :1]
+                np.testing.assert_allclose(run_layer_first_token(layer, hidden, attention), full, atol=1e-5)
+    with pytest.raises(TypeError, match="unsupported layer"):
+        run_layer_first_token(torch.nn.Linear(2, 2), hidden, None)
+
+
+@pytest.mark.parametrize("mode", ["full", "top-k"])
+def test_cls_pooling_equals_the_hf_model_cls_vector(minilm, mode):
+    reference = copy.deepcopy(minilm).eval()
+    net = network(minilm, mode=mode, top_k=2, pooling="cls")
+    pad_ids, pad_mask = descriptive_batch(3)
+    with torch.no_grad():
+        cls = reference(
+            input_ids=torch.as_tensor(pad_ids), attention_mask=torch.as_tensor(pad_mask)
+        ).last_hidden_state[:, 0]
+        np.testing.assert_allclose(net.q_values(pad_ids, pad_mask), net.head(cls), atol=1e-5)
+    # gradients reach the top layer through the one-row path
+    net.q_values(pad_ids, pad_mask).sum().backward()
+    assert net.upper[-1].attention.self.key.weight.grad.abs().sum() > 0
+
+
+def test_frozen_mode_caches_the_pooled_head_input(minilm):
+    net = network(minilm, mode="frozen", pooling="cls")
+    ids = compact_ids(4)
+    with torch.no_grad():
+        q = net.q_values(ids)
+        store = next(iter(net.cache._stores.values()))
+        assert store.data.shape[1:] == (384,)  # one vector per state, not 27 x 384
+        np.testing.assert_allclose(net.q_values(ids), q, atol=0)
+        np.testing.assert_allclose(net.q_values(ids, use_cache=False), q, atol=1e-5)
+    assert net.cache.hits == 4 and net.cache.misses == 4
 
 
 def test_save_and_load_round_trip(minilm, tmp_path):

@@ -103,3 +103,53 @@ def run_layer(layer: nn.Module, hidden: torch.Tensor, mask: torch.Tensor | None)
     """One transformer layer; unpacks a tuple output of older transformers versions."""
     out = layer(hidden, mask)
     return out[0] if isinstance(out, tuple) else out
+
+
+def run_layer_first_token(layer: nn.Module, hidden: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """The output of one BERT/DistilBERT layer at position 0 ([CLS]) only, shape (N, 1, hidden).
+
+    Equal to ``run_layer(...)[:, :1]``: a position's output depends on every position's keys and values but
+    on no other position's output, so a last layer whose only consumer is [CLS] pooling needs the query,
+    attention output and feed-forward of one position instead of all of them (about 1/5 of the layer's work
+    at 27 tokens).
+    """
+    if hasattr(layer, "attention") and hasattr(layer.attention, "self"):  # BERT family
+        attention = layer.attention.self
+        q_lin, k_lin, v_lin = attention.query, attention.key, attention.value
+        heads, size = attention.num_attention_heads, attention.attention_head_size
+
+        def after_attention(out: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+            return layer.attention.output(out, residual)
+
+        def feed_forward(x: torch.Tensor) -> torch.Tensor:
+            return layer.output(layer.intermediate(x), x)
+
+    elif hasattr(layer, "sa_layer_norm"):  # DistilBERT
+        attention = layer.attention
+        q_lin, k_lin, v_lin = attention.q_lin, attention.k_lin, attention.v_lin
+        heads, size = attention.n_heads, attention.attention_head_size
+
+        def after_attention(out: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+            return layer.sa_layer_norm(attention.out_lin(out) + residual)
+
+        def feed_forward(x: torch.Tensor) -> torch.Tensor:
+            return layer.output_layer_norm(layer.ffn(x) + x)
+
+    else:
+        raise TypeError(f"unsupported layer {type(layer).__name__}: expected a BERT or DistilBERT layer")
+    n, length, _ = hidden.shape
+    first = hidden[:, :1]
+    q = q_lin(first).view(n, 1, heads, size).transpose(1, 2)
+    k = k_lin(hidden).view(n, length, heads, size).transpose(1, 2)
+    v = v_lin(hidden).view(n, length, heads, size).transpose(1, 2)
+    if mask is not None and mask.dim() == 4 and mask.shape[-2] > 1:
+        mask = mask[:, :, :1]
+    out = torch.nn.functional.scaled_dot_product_attention(
+        q,
+        k,
+        v,
+        attn_mask=mask,
+        dropout_p=attention.dropout.p if layer.training else 0.0,
+        scale=attention.scaling,
+    )
+    return feed_forward(after_attention(out.transpose(1, 2).reshape(n, 1, heads * size), first))

@@ -9,7 +9,11 @@ Training modes (``LMQNetworkConfig.mode``), chosen for CPUs:
 * ``full``: end-to-end fine-tuning of embeddings, all layers and head (the paper).
 * ``top-k``: embeddings and the lower ``n_layers - top_k`` layers are frozen; their output hidden states are
   cached (an LRU cache keyed by the token-id sequence), so an update runs only the top k layers and the head.
-* ``frozen``: the whole encoder is frozen and its final hidden states are cached; only the head trains.
+* ``frozen``: the whole encoder is frozen and the head's input (the pooled final hidden states) is cached;
+  only the head trains.
+
+With ``cls`` pooling the last layer computes only the [CLS] position (``run_layer_first_token``): the same
+Q-values for about a fifth of that layer's work.
 
 In ``top-k`` and ``frozen`` mode the frozen part runs in eval mode (no dropout) so cached and uncached
 forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
@@ -39,7 +43,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from lmag_core.agents.lm_models import MINILM, Backbone, layer_mask, load_encoder, run_layer
+from lmag_core.agents.lm_models import (
+    MINILM,
+    Backbone,
+    layer_mask,
+    load_encoder,
+    run_layer,
+    run_layer_first_token,
+)
 from lmag_core.config import JSONConfig
 
 MODES = ("full", "top-k", "frozen")
@@ -62,7 +73,7 @@ class LMQNetworkConfig(JSONConfig):
     n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
     seed: int = 0  # seeds the head (and the random-distilbert encoder)
     backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
-    cache_size: int = 10_000  # feature-cache entries (top-k/frozen); ~41 kB each for MiniLM at 27 tokens
+    cache_size: int = 10_000  # cache entries; MiniLM, 27 tokens: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -252,25 +263,32 @@ class LMQNetwork(nn.Module):
             hidden = run_layer(layer, hidden, attention)
         return hidden
 
-    def features(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
-        """Hidden states after the frozen part, shape (N, length, hidden); cached in 'top-k'/'frozen' mode.
-
-        In 'full' mode nothing is frozen and this is the (differentiable) embedding output.
-        """
-        ids, mask = self._inputs(input_ids, attention_mask)
-        if not self.frozen_cached:
-            return self.embeddings(ids)
+    def _cached(self, ids: torch.Tensor, mask: torch.Tensor, use_cache: bool, compute_rows) -> torch.Tensor:
+        """``compute_rows(ids, mask)`` under no_grad, served from the feature cache when ``use_cache``."""
         if not use_cache:
             with torch.no_grad():
-                return self._lower_forward(ids, mask)
-        ids_np, mask_np = ids.cpu().numpy(), mask.cpu().numpy()
+                return compute_rows(ids, mask)
 
         def compute(rows: np.ndarray) -> torch.Tensor:
             index = torch.as_tensor(rows, device=ids.device)
             with torch.no_grad():
-                return self._lower_forward(ids[index], mask[index]).cpu()
+                return compute_rows(ids[index], mask[index]).cpu()
 
-        return self.cache.get(ids_np, mask_np, compute).to(ids.device)
+        return self.cache.get(ids.cpu().numpy(), mask.cpu().numpy(), compute).to(ids.device)
+
+    def _frozen_head_input(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self._pool(self._lower_forward(ids, mask), mask)
+
+    def features(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
+        """Hidden states after the frozen part, shape (N, length, hidden); cached in 'top-k' mode.
+
+        In 'full' mode nothing is frozen and this is the (differentiable) embedding output. In 'frozen' mode
+        the cache holds the pooled head input instead (see ``q_values``), so this recomputes.
+        """
+        ids, mask = self._inputs(input_ids, attention_mask)
+        if not self.frozen_cached:
+            return self.embeddings(ids)
+        return self._cached(ids, mask, use_cache and self.config.mode == "top-k", self._lower_forward)
 
     def q_from_features(self, features: torch.Tensor, attention_mask=None) -> torch.Tensor:
         """Q-values (N, n_actions) from the output of ``features``: top layers, pooling, head."""
@@ -282,8 +300,13 @@ class LMQNetwork(nn.Module):
         )
         if self.upper:
             attention = layer_mask(self.backbone_config, hidden, mask)
-            for layer in self.upper:
+            *inner, last = self.upper
+            for layer in inner:
                 hidden = run_layer(layer, hidden, attention)
+            if self.config.pooling == "cls":  # only [CLS] leaves the last layer: compute just that row
+                hidden = run_layer_first_token(last, hidden, attention)
+            else:
+                hidden = run_layer(last, hidden, attention)
         return self.head(self._pool(hidden, mask))
 
     def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -307,6 +330,8 @@ class LMQNetwork(nn.Module):
                 f"flatten pooling needs exactly {self.config.seq_len} tokens, got {ids.shape[1]}; "
                 "use the compact encoder or pooling='cls'/'mean' for variable-length text"
             )
+        if self.config.mode == "frozen":  # nothing trains before the head: cache its pooled input
+            return self.head(self._cached(ids, mask, use_cache, self._frozen_head_input))
         return self.q_from_features(self.features(ids, mask, use_cache=use_cache), mask)
 
     def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
