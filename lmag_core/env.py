@@ -160,20 +160,26 @@ class DSSATMaizeEnv(gym.Env):
                 self._runner.close()
             y = setup.controls.start.year
             self._runner = DSSATRunner(
-                setup.inputs, timeout_s=self.timeout_s, years=(y - 1, y + 2), cultivars=setup.experiment.cultivars()
+                setup.inputs,
+                timeout_s=self.timeout_s,
+                years=(y - 1, y + 2),
+                cultivars=setup.experiment.cultivars(),
+                fertilizers=(setup.controls.fertilizer_code,),
             )
             self._inputs_key = key
         self._setup = setup
         self._setting = setting
         self._null_season = None
 
-    def _run(self, management: Management, end: dt.date | None) -> SimulatedSeason:
+    def _run(
+        self, management: Management, end: dt.date | None, reuse: tuple[SimulatedSeason, int] | None = None
+    ) -> SimulatedSeason:
         setup = self._setup
         controls = setup.controls
         if end is not None:
             controls = type(controls)(**{**controls.__dict__, "end": end})
         filex = write_filex(setup.experiment, setup.treatment, management, controls)
-        return self._runner.run(filex, controls.start, end)
+        return self._runner.run(filex, controls.start, end, reuse=reuse)
 
     @property
     def dssat_runs(self) -> int:
@@ -229,7 +235,9 @@ class DSSATMaizeEnv(gym.Env):
             self._management.irrigation[date] = w
         events = len(self._management.fertilizer) + len(self._management.irrigation)
         if events != self._season_events or day >= self._season.n_days:
-            self._season = self._run(self._management, self._lookahead_end(day, n > 0 or w > 0))
+            # days before `day` are as the last run had them (management changes only from `day` on)
+            reuse = (self._season, day)
+            self._season = self._run(self._management, self._lookahead_end(day, n > 0 or w > 0), reuse)
             self._season_events = events
         if n > 0 or w > 0:
             self._last_event_day = day

@@ -8,6 +8,7 @@ chosen so far, and the simulation controls (start date, weather mode, seed, whic
 from __future__ import annotations
 
 import datetime as dt
+import functools
 from dataclasses import dataclass, field
 
 # FileX sections the agent's run rewrites; every other section is kept as the experiment has it.
@@ -136,6 +137,17 @@ def _num(x: float, width: int = 5) -> str:
     return s.rjust(width)
 
 
+@functools.lru_cache(maxsize=4096)
+def _irrigation_line(day: dt.date, code: str, mm: float) -> str:
+    return f" 1 {yyddd(day)} {code} {_num(mm)}"
+
+
+@functools.lru_cache(maxsize=4096)
+def _fertilizer_line(day: dt.date, code: str, method: str, depth_cm: float, kg_ha: float) -> str:
+    # cached: a season's FileX is rewritten at every step with the same earlier events
+    return f" 1 {yyddd(day)} {code} {method} {_num(depth_cm)} {_num(kg_ha)}     0     0     0     0   -99 -99"
+
+
 def _controls_line(code: str, values: list[str]) -> str:
     return f" 1 {code:<11}" + "".join(f"{v:>6}" for v in values)
 
@@ -160,18 +172,17 @@ def write_filex(exp: Experiment, treatment: int, management: Management, control
         out += ["*IRRIGATION AND WATER MANAGEMENT"]
         out += ["@I  EFIR  IDEP  ITHR  IEPT  IOFF  IAME  IAMT IRNAME"]
         out += [" 1     1   -99   -99   -99   -99   -99   -99 -99", "@I IDATE  IROP IRVAL"]
-        for day in sorted(management.irrigation):
-            out += [f" 1 {yyddd(day)} {controls.irrigation_code} {_num(management.irrigation[day])}"]
+        irrigation = management.irrigation
+        out += [_irrigation_line(day, controls.irrigation_code, irrigation[day]) for day in sorted(irrigation)]
         out += [""]
     if management.fertilizer:
         out += ["*FERTILIZERS (INORGANIC)"]
         out += ["@F FDATE  FMCD  FACD  FDEP  FAMN  FAMP  FAMK  FAMC  FAMO  FOCD FERNAME"]
-        for day in sorted(management.fertilizer):
-            out += [
-                f" 1 {yyddd(day)} {controls.fertilizer_code} {controls.fertilizer_method} "
-                f"{_num(controls.fertilizer_depth_cm)} {_num(management.fertilizer[day])}"
-                "     0     0     0     0   -99 -99"
-            ]
+        c, fertilizer = controls, management.fertilizer
+        out += [
+            _fertilizer_line(day, c.fertilizer_code, c.fertilizer_method, c.fertilizer_depth_cm, fertilizer[day])
+            for day in sorted(fertilizer)
+        ]
         out += [""]
     if controls.end is not None:
         out += ["*HARVEST DETAILS", "@H HDATE  HSTG  HCOM HSIZE   HPC  HBPC HNAME"]

@@ -22,8 +22,12 @@ _MONTHS = {m: i + 1 for i, m in enumerate("JAN FEB MAR APR MAY JUN JUL AUG SEP O
 _STAGE_LINE = re.compile(r"^\s*(\d{1,2}) ([A-Z]{3})\s+(-?\d+) (.{10})\s.*\s(\d+)\s*$")
 
 
-def read_daily(path: Path) -> tuple[list[str], np.ndarray]:
-    """Columns and values (rows × columns) of a single-run DSSAT daily output file."""
+def read_daily(path: Path, after_das: int = 0) -> tuple[list[str], np.ndarray]:
+    """Columns and values (rows × columns) of a single-run DSSAT daily output file.
+
+    ``after_das`` skips, without converting them, the rows of days DAS <= after_das (daily files list
+    consecutive days, so the row of a day is found from the first row's DAS).
+    """
     try:
         lines = path.read_text(errors="replace").splitlines()
     except FileNotFoundError:
@@ -33,6 +37,11 @@ def read_daily(path: Path) -> tuple[list[str], np.ndarray]:
         raise DSSATRunError(f"{path.name} has no table header (@YEAR ...)")
     columns = lines[start][1:].split()
     body = [line for line in lines[start + 1 :] if line.strip() and not line.startswith(("*", "@", "!"))]
+    if after_das > 0 and body:
+        das = columns.index("DAS")
+        first, last = int(body[0].split()[das]), int(body[-1].split()[das])
+        if last - first == len(body) - 1:  # one row per day: skip by position
+            body = body[max(0, after_das + 1 - first) :]
     flat = " ".join(body).split()
     if len(flat) != len(body) * len(columns):
         raise DSSATRunError(f"{path.name}: rows do not have {len(columns)} whitespace-separated fields")
@@ -71,6 +80,12 @@ class SimulatedSeason:
     values: dict[str, np.ndarray]  # name → (n_days,) or (n_days, n_layers) for sw
     matured: bool  # physiological maturity was reached (False: forced end date, or crop failure)
     forced_end: dt.date | None = None  # the run was told to stop (harvest) on this date
+    raw: dict[str, np.ndarray] | None = None  # parsed columns by file, one row per DAS (for reuse)
+
+    @property
+    def reusable_days(self) -> int:
+        """Leading days another run with the same inputs may copy (all but a forced harvest day)."""
+        return self.n_days - 1 if self.forced_end is not None else self.n_days
 
     @property
     def n_days(self) -> int:
@@ -98,26 +113,48 @@ def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[st
     return out
 
 
-def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> SimulatedSeason:
-    """Read one run's outputs from ``folder``; the season lasts until the last PlantGro day."""
-    pg_cols, pg = read_daily(folder / "PlantGro.OUT")
-    if len(pg) == 0:
+# Columns read from each daily file; the first entry of each is that file's table in SimulatedSeason.raw.
+_COLUMNS = {
+    "crop": ("PlantGro.OUT", ["DAP", "DTTD", "GWAD", "NSTD", "RDPD", "WSPD", "CWAD", "L#SD", "LAID"]),
+    "water": ("SoilWat.OUT", ["IRRC", "ROFC", "DTWT"]),  # + the SW*D layer columns
+    "nitro": ("SoilNi.OUT", ["NAPC", "NLCC"]),
+    "uptake": ("PlantN.OUT", ["NUPC"]),
+    "ep": ("ET.OUT", ["EPAA"]),
+    "weather": ("Weather.OUT", ["PRED", "SRAD", "TMXD", "TMND"]),
+}
+
+
+def parse_season(
+    folder: Path, start: dt.date, forced_end: dt.date | None, reuse: tuple[SimulatedSeason, int] | None = None
+) -> SimulatedSeason:
+    """Read one run's outputs from ``folder``; the season lasts until the last PlantGro day.
+
+    ``reuse=(previous, days)``: the first ``days`` days are known to equal ``previous`` (a run with the
+    same inputs and the same management before them), so only the later rows are converted.
+    """
+    keep = 0
+    if reuse is not None:
+        previous, days = reuse
+        keep = max(0, min(days, previous.reusable_days)) if previous.raw is not None else 0
+    pg_cols, pg = read_daily(folder / "PlantGro.OUT", after_das=keep)
+    if len(pg) == 0 and keep == 0:
         raise DSSATRunError("PlantGro.OUT is empty: the crop was never planted")
-    n_days = int(pg[-1, pg_cols.index("DAS")])
-    crop = _by_das(pg_cols, pg, n_days, ["DAP", "DTTD", "GWAD", "NSTD", "RDPD", "WSPD", "CWAD", "L#SD", "LAID"])
+    n_days = int(pg[-1, pg_cols.index("DAS")]) if len(pg) else keep
+    raw: dict[str, np.ndarray] = {}
     planted = np.zeros(n_days, dtype=bool)
     planted[pg[:, pg_cols.index("DAS")].astype(int) - 1] = True
-    sw_cols, sw = read_daily(folder / "SoilWat.OUT")
-    layers = [c for c in sw_cols if re.fullmatch(r"SW\d+D", c)]
-    water = _by_das(sw_cols, sw, n_days, ["IRRC", "ROFC", "DTWT", *layers])
-    ni_cols, ni = read_daily(folder / "SoilNi.OUT")
-    nitro = _by_das(ni_cols, ni, n_days, ["NAPC", "NLCC"])
-    pn_cols, pn = read_daily(folder / "PlantN.OUT")
-    uptake = _by_das(pn_cols, pn, n_days, ["NUPC"])
-    et_cols, et = read_daily(folder / "ET.OUT")
-    ep = _by_das(et_cols, et, n_days, ["EPAA"])
-    we_cols, we = read_daily(folder / "Weather.OUT")
-    weather = _by_das(we_cols, we, n_days, ["PRED", "SRAD", "TMXD", "TMND"])
+    for table, (name, wanted) in _COLUMNS.items():
+        cols, vals = (pg_cols, pg) if name == "PlantGro.OUT" else read_daily(folder / name, after_das=keep)
+        if name == "SoilWat.OUT":
+            wanted = wanted + [c for c in cols if re.fullmatch(r"SW\d+D", c)]
+        raw[table] = _by_das(cols, vals, n_days, wanted)
+    if keep:
+        for table in raw:
+            raw[table][:keep] = previous.raw[table][:keep]
+        planted[:keep] = previous.raw["planted"][:keep]
+    raw["planted"] = planted
+    crop, water, nitro = raw["crop"], raw["water"], raw["nitro"]
+    uptake, ep, weather = raw["uptake"], raw["ep"], raw["weather"]
 
     stage = np.full(n_days, 7.0)  # pre-sowing until the first event says otherwise
     events = read_stages(folder / "OVERVIEW.OUT", start)
@@ -159,4 +196,4 @@ def parse_season(folder: Path, start: dt.date, forced_end: dt.date | None) -> Si
         # A harvest date forced after maturity keeps the crop in the field: the season ends at maturity.
         cut = maturity[0] + 1
         values = {k: v[:cut] for k, v in values.items()}
-    return SimulatedSeason(start, values, matured, forced_end)
+    return SimulatedSeason(start, values, matured, forced_end, raw)

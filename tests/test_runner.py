@@ -1,0 +1,110 @@
+"""The DSSAT runner's trimmed input files: same outputs as the stock files, and a safe fallback."""
+
+import dataclasses
+import datetime as dt
+
+import numpy as np
+import pytest
+from conftest import needs_data
+
+from lmag_core import DSSATMaizeEnv
+from lmag_core.dssat.executable import find_standard_data
+from lmag_core.dssat.filex import Management, write_filex
+from lmag_core.dssat.runner import DSSATRunner, WeatherFile, summary_codes_first, trim_fertilizers
+from lmag_core.dssat.sites import find_data_file
+
+
+def assert_same(a, b):
+    assert a.n_days == b.n_days and a.matured == b.matured
+    for name in a.values:
+        np.testing.assert_array_equal(a.values[name], b.values[name], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def season():
+    """The florida-1982 setup and a schedule with N and irrigation events."""
+    env = DSSATMaizeEnv(site="florida-1982", weather="fixed")
+    env.reset(seed=0)
+    setup = env._setup
+    env.close()
+    start = setup.controls.start
+    m = Management()
+    for day, n in ((1, 40), (30, 80), (55, 120)):
+        m.fertilizer[start + dt.timedelta(days=day)] = n
+    for day in range(10, 110, 9):
+        m.irrigation[start + dt.timedelta(days=day)] = 12
+    return setup, m
+
+
+def run(runner, setup, m, end=None, **controls):
+    c = dataclasses.replace(setup.controls, end=end, **controls)
+    return runner.run(write_filex(setup.experiment, setup.treatment, m, c), c.start, end)
+
+
+def trimmed_runner(setup):
+    y = setup.controls.start.year
+    return DSSATRunner(
+        setup.inputs,
+        years=(y - 1, y + 2),
+        cultivars=setup.experiment.cultivars(),
+        fertilizers=(setup.controls.fertilizer_code,),
+    )
+
+
+def test_weather_window_keeps_header_and_the_days_asked_for():
+    text = find_data_file("Weather/UFGA8201.WTH").read_bytes().decode("latin-1")
+    weather = WeatherFile(text + "\n\n", dt.date(1982, 7, 1))  # trailing blank lines are allowed
+    assert len(weather.rows) == 365 and weather.dates[0] == dt.date(1982, 1, 1)
+    cut = weather.window(dt.date(1982, 2, 24), dt.date(1982, 3, 5)).splitlines()
+    assert cut[: len(weather.header)] == weather.header
+    assert [line.split()[0] for line in cut[len(weather.header) :]] == [str(82055 + i) for i in range(10)]
+    assert weather.window(dt.date(1982, 12, 30), None).splitlines()[-1].startswith("82365")
+    assert weather.window(dt.date(1990, 1, 1), None) == weather.text  # no overlap: the whole file
+    four_digit = WeatherFile("@DATE SRAD\n2021001 1.0\n2021002 2.0\n", dt.date(2021, 1, 1))
+    assert four_digit.dates == [dt.date(2021, 1, 1), dt.date(2021, 1, 2)]
+    unsorted = WeatherFile("@DATE SRAD\n21002 1.0\n21001 2.0\n", dt.date(2021, 1, 1))
+    assert unsorted.window(dt.date(2021, 1, 2), None) == unsorted.text
+
+
+def test_trimmed_tables_keep_what_dssat_reads():
+    data = find_standard_data()
+    cde = summary_codes_first(data / "DATA.CDE")
+    original = (data / "DATA.CDE").read_bytes().decode("latin-1")
+    assert sorted(cde.splitlines()) == sorted(original.splitlines())  # reordered, nothing lost
+    table = cde[cde.index("@CDE") :].splitlines()
+    assert [line[:4] for line in table[1:4]] == ["ADAT", "PD1T", "PDFT"]
+    fert = trim_fertilizers(data / "StandardData" / "FERCH048.SDA", ("FE001",))
+    rows = [line for line in fert.splitlines() if line[:2] == "FE" and line[2:5].isdigit()]
+    assert [r[:5] for r in rows] == ["FE001"] and "@CDE" in fert
+
+
+@needs_data
+@pytest.mark.parametrize("end_day", [2, 40, None])
+def test_trimmed_runs_equal_stock_runs(season, end_day):
+    setup, m = season
+    end = None if end_day is None else setup.controls.start + dt.timedelta(days=end_day)
+    with trimmed_runner(setup) as trimmed, DSSATRunner(setup.inputs) as stock:
+        assert trimmed.trimmed and not stock.trimmed
+        assert_same(run(trimmed, setup, m, end), run(stock, setup, m, end))
+        assert trimmed.trimmed  # no fallback was needed
+
+
+@needs_data
+def test_a_failing_trimmed_run_falls_back_to_the_stock_files(season):
+    setup, m = season
+    with trimmed_runner(setup) as trimmed, DSSATRunner(setup.inputs) as stock:
+        (trimmed.folder / "h" / "DATA.CDE").unlink()  # DSSAT stops without DATA.CDE
+        with pytest.warns(RuntimeWarning, match="stock files"):
+            season_trimmed = run(trimmed, setup, m)
+        assert not trimmed.trimmed
+        assert_same(season_trimmed, run(stock, setup, m))
+
+
+@needs_data
+def test_a_fertilizer_outside_the_trimmed_table_uses_the_stock_files(season):
+    setup, m = season
+    with trimmed_runner(setup) as trimmed, DSSATRunner(setup.inputs) as stock:
+        urea = run(trimmed, setup, m, fertilizer_code="FE005")
+        assert not trimmed.trimmed
+        assert_same(urea, run(stock, setup, m, fertilizer_code="FE005"))
+        assert not np.array_equal(urea.values["nupt"], run(stock, setup, m).values["nupt"])  # FE005 applied
