@@ -55,7 +55,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--site", default="florida-1982")
     p.add_argument("--weather", default=None)
-    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=3)
     args = p.parse_args()
     print(f"site {args.site}, {args.episodes} episode(s) per policy, seconds per episode\n")
     print(f"{'policy':<18}{'lookahead':<11}{'steps/s':>9}{'runs/ep':>9}{'s/ep':>8}{'naive s/ep':>12}{'naive runs':>11}{'ratio':>8}")

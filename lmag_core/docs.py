@@ -127,8 +127,16 @@ Baselines see day t's observation and return the next day's amounts, like an age
 DSSAT cannot pause, so a step may re-run the season. A zero action on a day that the last run
 already simulated with the same management reads the day from that run. A run after a non-zero
 action looks ahead twice the gap since the previous one (`lookahead="adaptive"`; also `next-day`
-and `maturity`), and only the output files that are parsed are written. `benchmarks/env_throughput.py`
-measures this against re-running the whole season every day.
+and `maturity`), and only the output files that are parsed are written. The days before the new
+action are copied from the last run instead of parsed again.
+
+Most of a short run is DSSAT's start-up, so each environment gives DSSAT trimmed copies of the
+files it parses whole at every start: the CO2 history (only the season's years), the cultivar and
+fertilizer tables (only the rows used), the weather file (only the days of the run), and
+DATA.CDE with the 27 codes the season summary looks up listed first. DSSAT uses the same values,
+so the outputs are identical (tests compare against runs on the stock files). If a run ever fails
+on the trimmed files, it is re-run on the stock ones, with a warning, and the environment stays on
+them. `benchmarks/env_throughput.py` measures all this against re-running the whole season every day.
 """
 
 

@@ -162,7 +162,7 @@ class DSSATMaizeEnv(gym.Env):
             self._runner = DSSATRunner(
                 setup.inputs,
                 timeout_s=self.timeout_s,
-                years=(y - 1, y + 2),
+                years=(y, y + 1),  # a season and the year after (no maturity: harvest a year on)
                 cultivars=setup.experiment.cultivars(),
                 fertilizers=(setup.controls.fertilizer_code,),
             )

@@ -127,10 +127,12 @@ def test_sigkill_mid_training_then_resume_logs_each_episode_once(tmp_path):
     assert all(math.isfinite(r["return"]) for r in log)
 
 
-@pytest.mark.parametrize("mode", ["full", "top-k", "frozen"])
+@pytest.mark.parametrize("mode", ["full", "top-k", "frozen", "frozen+cls"])
 def test_lm_agent_trains_checkpoints_and_resumes_in_each_mode(tmp_path, mode):
     """Each LM mode end to end on the real MiniLM and DSSAT: log, checkpoints, then resume one more season."""
-    config = DQNConfig(site="florida", agent="lm", lm_mode=mode, episodes=2, max_episode_steps=6,
+    mode, _, pooling = mode.partition("+")
+    config = DQNConfig(site="florida", agent="lm", lm_mode=mode, lm_pooling=pooling or "flatten",
+                       episodes=2, max_episode_steps=6,
                        buffer_size=100, batch_size=4, train_frequency=2, target_network_frequency=4,
                        checkpoint_every=1, seed=0)
     run = train(config, tmp_path / "run", progress=False)
@@ -141,4 +143,5 @@ def test_lm_agent_trains_checkpoints_and_resumes_in_each_mode(tmp_path, mode):
     train(resume=run, episodes=3, progress=False)
     assert [r["episode"] for r in read_log(run / EPISODE_LOG)] == [0, 1, 2]
     agent = load_policy(run, which="latest")
+    assert agent.network.config.pooling == (pooling or "flatten")
     assert agent.q_values(DSSATMaizeEnv(site="florida").reset(seed=0)[0]).shape == (25,)
