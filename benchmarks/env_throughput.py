@@ -2,45 +2,81 @@
 
 The naive emulation is what stepping a model that cannot pause costs without care: every day it
 re-runs the whole season (to maturity) with the management so far, DSSAT's standard output files and
-DSSAT's stock standard data (no trimmed CO2 table), through the same runner and parser.
-Both are measured in this one run, on the same action sequences; the ratio is per-episode wall time
-ours / naive. A single full-season DSSAT run is the floor.
+DSSAT's stock standard data (no trimmed tables), through the same runner and parser.
+Both are measured in this one run, on the same action sequences, episode by episode (ours, then the
+naive replay of the same schedule). Cost is measured two ways:
 
-    python benchmarks/env_throughput.py [--site florida-1982] [--episodes 2]
-Targets (issue 3): guideline ≤ 1/5 of naive; random actions ≤ 1/2 of naive.
+* CPU seconds: this process, its finished DSSAT children (``os.times``) and the live DSSAT batch
+  processes of our environments (``/proc/<pid>/stat``): the work done.
+* wall seconds. The targets are checked on both: these shared virtual machines move either by
+  +-15% between identical episodes.
+
+Each ratio is the median over episodes of ours / naive for that episode. A single full-season DSSAT
+run is the floor.
+
+    python benchmarks/env_throughput.py [--site florida-1982] [--episodes 3]
+Targets (issue 3): guideline <= 1/5 of naive; random actions <= 1/2 of naive.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import statistics
 import time
 
 import numpy as np
 
 from lmag_core import DSSATMaizeEnv, make_baseline
+from lmag_core.dssat import batch
 from lmag_core.dssat.filex import Management, write_filex
 from lmag_core.dssat.runner import DSSATRunner
+
+TARGETS = {"florida-guideline": 1 / 5, "random": 1 / 2}
+
+
+class Clock:
+    """Wall and CPU seconds (this process, its waited-for children, live DSSAT servers) since construction."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), self._cpu()
+
+    @staticmethod
+    def _cpu() -> float:
+        t = os.times()
+        live = 0
+        for proc in list(batch._LIVE):  # batch servers run all season: not yet in children's times
+            try:
+                fields = open(f"/proc/{proc.pid}/stat").read().rsplit(")", 1)[1].split()
+                live += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
+            except (OSError, IndexError, ValueError):
+                pass
+        return t.user + t.system + t.children_user + t.children_system + live / os.sysconf("SC_CLK_TCK")
+
+    def read(self) -> tuple[float, float]:
+        return time.perf_counter() - self.wall, self._cpu() - self.cpu
 
 
 def ours(env, choose, seed):
     obs, info = env.reset(seed=seed)
-    t0, runs0, steps, applied = time.perf_counter(), env.dssat_runs, 0, []
+    runs0, steps, applied = env.dssat_runs, 0, []
+    clock = Clock()
     done = False
     while not done:
         obs, _, done, _, info = env.step(choose(obs))
         applied.append((env.current_date, info["n_kg_ha"], info["irrigation_mm"]))
         steps += 1
-    return time.perf_counter() - t0, env.dssat_runs - runs0, steps, applied
+    return (*clock.read(), env.dssat_runs - runs0, steps, applied)
 
 
 def naive(env, applied):
-    """Re-run the whole season every day with the schedule so far (standard outputs, no cache)."""
+    """Re-run the whole season every day with the schedule so far (standard outputs, stock files)."""
     setup = env._setup
     controls = dataclasses.replace(setup.controls, outputs="standard")
     m = Management()
     with DSSATRunner(setup.inputs) as runner:
-        t0 = time.perf_counter()
+        clock = Clock()
         for date, n, w in applied:
             if n:
                 m.fertilizer[date] = n
@@ -48,7 +84,17 @@ def naive(env, applied):
                 m.irrigation[date] = w
             filex = write_filex(setup.experiment, setup.treatment, m, controls)
             runner.run(filex, controls.start)
-        return time.perf_counter() - t0, len(applied)
+        return (*clock.read(), len(applied))
+
+
+def make_policy(policy: str, env_kw: dict):
+    if policy == "random":
+        env = DSSATMaizeEnv(**env_kw)
+        rng = np.random.default_rng(0)
+        return env, (lambda obs: int(rng.integers(25))), None
+    env = DSSATMaizeEnv(**env_kw, action_format="dict")
+    base = make_baseline(policy)
+    return env, base.act, base
 
 
 def main():
@@ -57,51 +103,62 @@ def main():
     p.add_argument("--weather", default=None)
     p.add_argument("--episodes", type=int, default=3)
     args = p.parse_args()
-    print(f"site {args.site}, {args.episodes} episode(s) per policy, seconds per episode\n")
-    print(f"{'policy':<18}{'lookahead':<11}{'steps/s':>9}{'runs/ep':>9}{'s/ep':>8}{'naive s/ep':>12}{'naive runs':>11}{'ratio':>8}")
-    rows = []
+    print(f"site {args.site}, {args.episodes} episode(s) per policy; seconds per episode (CPU / wall)\n")
+    print(
+        f"{'policy':<18}{'lookahead':<10}{'steps/s':>8}{'runs/ep':>8}{'cpu s':>7}{'wall s':>7}"
+        f"{'naive cpu':>10}{'naive wall':>11}{'ratio cpu':>10}{'ratio wall':>11}"
+    )
+    verdicts = {}
     for policy in ("random", "florida-guideline", "null"):
+        naive_means = None
         for lookahead in ("adaptive", "next-day", "maturity"):
-            env_kw = dict(site=args.site, weather=args.weather, lookahead=lookahead)
-            if policy == "random":
-                env = DSSATMaizeEnv(**env_kw)
-                rng = np.random.default_rng(0)
-                choose = lambda obs, rng=rng: int(rng.integers(25))  # noqa: E731
-            else:
-                env = DSSATMaizeEnv(**env_kw, action_format="dict")
-                base = make_baseline(policy)
-                base.reset()
-                choose = base.act
-            t_ours, t_naive, runs, nruns, steps = [], [], [], [], 0
+            env, choose, base = make_policy(policy, dict(site=args.site, weather=args.weather, lookahead=lookahead))
+            cpu, wall, runs, steps, naive_cpu, naive_wall = [], [], [], 0, [], []
             for ep in range(args.episodes):
-                if policy != "random":
+                if base is not None:
                     base.reset()
-                t, r, s, applied = ours(env, choose, seed=ep)
-                tn, rn = naive(env, applied) if lookahead == "adaptive" or not rows else (np.nan, 0)
-                t_ours.append(t)
+                w, c, r, s, applied = ours(env, choose, seed=ep)
+                wall.append(w)
+                cpu.append(c)
                 runs.append(r)
-                t_naive.append(tn)
-                nruns.append(rn)
                 steps += s
+                if lookahead == "adaptive":  # the naive cost does not depend on our lookahead
+                    nw, nc, _ = naive(env, applied)
+                    naive_wall.append(nw)
+                    naive_cpu.append(nc)
             env.close()
-            to, tn = float(np.mean(t_ours)), float(np.mean(t_naive))
-            if np.isnan(tn):
-                tn = next(x[4] for x in rows if x[0] == policy)
-            rows.append((policy, lookahead, to, np.mean(runs), tn, np.mean(nruns)))
-            print(f"{policy:<18}{lookahead:<11}{steps / sum(t_ours):>9.1f}{np.mean(runs):>9.1f}{to:>8.2f}"
-                  f"{tn:>12.2f}{np.mean(nruns):>11.0f}{to / tn:>8.3f}")
+            if lookahead == "adaptive":
+                ratio_cpu = statistics.median(c / n for c, n in zip(cpu, naive_cpu, strict=True))
+                ratio_wall = statistics.median(w / n for w, n in zip(wall, naive_wall, strict=True))
+                naive_means = float(np.mean(naive_cpu)), float(np.mean(naive_wall))
+                if policy in TARGETS:
+                    verdicts[policy] = (ratio_cpu, ratio_wall)
+            else:  # against the naive episodes measured for this policy above
+                ratio_cpu, ratio_wall = np.mean(cpu) / naive_means[0], np.mean(wall) / naive_means[1]
+            print(
+                f"{policy:<18}{lookahead:<10}{steps / sum(wall):>8.1f}{np.mean(runs):>8.1f}{np.mean(cpu):>7.2f}"
+                f"{np.mean(wall):>7.2f}{naive_means[0]:>10.2f}{naive_means[1]:>11.2f}{ratio_cpu:>10.3f}"
+                f"{ratio_wall:>11.3f}",
+                flush=True,
+            )
     env = DSSATMaizeEnv(site=args.site, weather=args.weather)
     env.reset(seed=0)
-    t0 = time.perf_counter()
+    clock = Clock()
     for _ in range(10):
         env._run(Management(), None)
-    floor = (time.perf_counter() - t0) / 10
+    floor_wall, floor_cpu = clock.read()
     env.close()
-    print(f"\nfloor: one full-season DSSAT run (write, run, parse) = {floor * 1000:.1f} ms")
-    for policy, target in (("florida-guideline", 1 / 5), ("random", 1 / 2)):
-        r = next(x for x in rows if x[0] == policy and x[1] == "adaptive")
-        verdict = "meets" if r[2] / r[4] <= target else "MISSES"
-        print(f"{policy}: ours/naive = {r[2] / r[4]:.3f} (target <= {target:.2f}) -> {verdict}")
+    print(
+        f"\nfloor: one full-season DSSAT run of the environment (write, run, parse) = {floor_cpu * 100:.1f} ms CPU, "
+        f"{floor_wall * 100:.1f} ms wall"
+    )
+    for policy, target in TARGETS.items():
+        ratio_cpu, ratio_wall = verdicts[policy]
+        verdict = "meets" if max(ratio_cpu, ratio_wall) <= target else "MISSES"
+        print(
+            f"{policy} (adaptive): ours/naive = {ratio_cpu:.3f} CPU, {ratio_wall:.3f} wall "
+            f"(target <= {target:.2f}) -> {verdict}"
+        )
 
 
 if __name__ == "__main__":

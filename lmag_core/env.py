@@ -165,6 +165,7 @@ class DSSATMaizeEnv(gym.Env):
                 years=(y, y + 1),  # a season and the year after (no maturity: harvest a year on)
                 cultivars=setup.experiment.cultivars(),
                 fertilizers=(setup.controls.fertilizer_code,),
+                persistent=True,  # one DSSAT batch process per environment: no process start per run
             )
             self._inputs_key = key
         self._setup = setup

@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import lmag_core
 from lmag_core import DSSATMaizeEnv, make_baseline
-from lmag_core.dssat.filex import Experiment, Management, parse_yyddd
+from lmag_core.dssat.filex import Experiment, Management, parse_yyddd, write_filex
 from lmag_core.dssat.runner import DSSATRunner
 from lmag_core.dssat.sites import find_data_file
 
@@ -46,8 +46,10 @@ def assert_same_season(observations, season):
 
 
 def single_run(env, management):
-    """One DSSAT run of the full schedule, independent of the stepping cache."""
-    return env._run(management, None)
+    """One DSSAT run of the full schedule in a fresh process on the stock files (no trimming, no cache)."""
+    setup = env._setup
+    with DSSATRunner(setup.inputs) as runner:
+        return runner.run(write_filex(setup.experiment, setup.treatment, management, setup.controls), setup.controls.start)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
-"""The DSSAT runner's trimmed input files: same outputs as the stock files, and a safe fallback."""
+"""The DSSAT runner: trimmed input files and the batch process give the outputs of fresh stock runs."""
 
 import dataclasses
 import datetime as dt
+import os
 
 import numpy as np
 import pytest
@@ -108,3 +109,63 @@ def test_a_fertilizer_outside_the_trimmed_table_uses_the_stock_files(season):
         assert not trimmed.trimmed
         assert_same(urea, run(stock, setup, m, fertilizer_code="FE005"))
         assert not np.array_equal(urea.values["nupt"], run(stock, setup, m).values["nupt"])  # FE005 applied
+
+
+def schedules(setup, n=6, seed=0):
+    """``n`` (management, end) pairs: growing random schedules, some runs to a date, some to maturity."""
+    rng = np.random.default_rng(seed)
+    start, m, out = setup.controls.start, Management(), []
+    for i in range(n):
+        day = start + dt.timedelta(days=int(rng.integers(1, 120)))
+        m.fertilizer[day] = float(rng.choice([40, 80]))
+        m.irrigation[day + dt.timedelta(days=3)] = 12.0
+        end = None if i % 3 == 2 else start + dt.timedelta(days=int(rng.integers(2, 130)))
+        out.append((Management(dict(m.fertilizer), dict(m.irrigation)), end))
+    return out
+
+
+@needs_data
+def test_one_batch_process_runs_seasons_as_fresh_processes_do(season):
+    setup, _ = season
+    y = setup.controls.start.year
+    kw = dict(years=(y, y + 1), cultivars=setup.experiment.cultivars(), fertilizers=("FE001",))
+    with DSSATRunner(setup.inputs, persistent=True, **kw) as batch, DSSATRunner(setup.inputs) as stock:
+        for m, end in schedules(setup):
+            assert_same(run(batch, setup, m, end), run(stock, setup, m, end))
+        server = batch._server
+        assert server is not None and server.alive and server.runs == 6  # one process for all six
+        server.proc.kill()  # a server that died is replaced at the next run
+        server.proc.wait()
+        m, end = schedules(setup, n=1, seed=1)[0]
+        assert_same(run(batch, setup, m, end), run(stock, setup, m, end))
+        assert batch._server is not server and batch._server.alive
+    assert batch._server is None and server.proc.poll() is not None  # close() leaves nothing running
+
+
+@needs_data
+def test_batch_process_restarts_when_the_weather_seed_changes():
+    env = DSSATMaizeEnv(site="florida-1982", weather="generated")
+    env.reset(seed=0)
+    setup = env._setup
+    env.close()
+    m, end = schedules(setup, n=1)[0]
+    y = setup.controls.start.year
+    with DSSATRunner(setup.inputs, years=(y, y + 1), persistent=True) as batch, DSSATRunner(setup.inputs) as stock:
+        seasons = [(run(batch, setup, m, end, seed=s), run(stock, setup, m, end, seed=s)) for s in (11, 12, 11)]
+    for ours, fresh in seasons:
+        assert_same(ours, fresh)
+    assert not np.array_equal(seasons[0][0].values["srad"], seasons[1][0].values["srad"])  # new weather
+
+
+@needs_data
+def test_a_broken_batch_process_falls_back_to_single_runs(season):
+    setup, m = season
+    with DSSATRunner(setup.inputs, persistent=True) as batch, DSSATRunner(setup.inputs) as stock:
+        run(batch, setup, m)
+        server = batch._server
+        os.close(server._fifo)  # the pipe to DSSAT breaks
+        server._fifo = -1
+        with pytest.warns(RuntimeWarning, match="batch mode failed"):
+            fallback = run(batch, setup, m)
+        assert not batch.persistent and server.proc.poll() is not None
+        assert_same(fallback, run(stock, setup, m))

@@ -14,8 +14,9 @@ import warnings
 from pathlib import Path
 
 from ..errors import DSSATRunError
+from .batch import BatchServer
 from .executable import find_executable, find_standard_data
-from .outputs import OUTPUT_FILES, SimulatedSeason, parse_season
+from .outputs import SimulatedSeason, parse_season
 
 FILEX_NAME = "LMAG0001.MZX"
 _OPEN_FOLDERS: set[Path] = set()  # removed at interpreter exit if close() was never called
@@ -38,6 +39,9 @@ SUMMARY_CODES = (
     "ADAP", "PD1P", "PDFP", "MDAP", "EDAP",
 )  # fmt: skip
 WEATHER_MARGIN_DAYS = 2  # weather rows kept beyond a run's last day
+# The FileX lines that fix a season's weather (start, RSEED, weather method): a batch server reads the
+# weather once, so it is restarted when they change.
+_WEATHER_KEY = re.compile(r"^ 1 (?:GE|ME) .*$", re.MULTILINE)
 
 
 def trim_cultivars(path: Path, cultivars: tuple[str, ...]) -> str:
@@ -159,6 +163,12 @@ class DSSATRunner:
     margin) and DATA.CDE with the summary codes first. The values DSSAT uses, and so its outputs, are
     the same (tests compare against runs on the stock files). Should a trimmed run still fail, the
     runner re-runs it on the stock files, warns, and stays on them.
+
+    ``persistent=True`` runs the seasons in one long-lived DSSAT batch process (``batch.BatchServer``)
+    instead of one process each, which halves the cost of a short run. The weather file is then written
+    whole from the start (the process reads it once) and the process is restarted when the season's
+    start, weather seed or weather method change. Should the batch process fail where a single process
+    does not, the runner warns and uses single processes from then on.
     """
 
     def __init__(
@@ -168,6 +178,7 @@ class DSSATRunner:
         years: tuple[int, int] | None = None,
         cultivars: tuple[str, ...] = (),
         fertilizers: tuple[str, ...] = (),
+        persistent: bool = False,
     ):
         self.exe = find_executable()
         self.home = find_standard_data()
@@ -176,6 +187,9 @@ class DSSATRunner:
         self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
         _OPEN_FOLDERS.add(self.folder)
         self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
+        self.persistent = persistent
+        self._server: BatchServer | None = None
+        self._server_key: tuple | None = None
         self.fertilizers = tuple(fertilizers)
         self.trimmed = years is not None or bool(cultivars) or bool(fertilizers)
         self._weather: dict[str, WeatherFile] = {}  # trimmed mode: weather files written per run
@@ -246,11 +260,14 @@ class DSSATRunner:
 
     def _write_weather(self, start: dt.date, end: dt.date | None) -> None:
         """Trimmed mode: each weather file cut to the run's days (stock mode: the whole files)."""
-        window = (start - dt.timedelta(days=1), None if end is None else end + dt.timedelta(WEATHER_MARGIN_DAYS))
-        if not self.trimmed:
-            window = None
+        if end is not None and not self.persistent:
+            end = end + dt.timedelta(WEATHER_MARGIN_DAYS)
+        else:
+            end = None  # a batch server reads the weather once: give it the whole season
+        window = (start - dt.timedelta(days=1), end) if self.trimmed else None
         if window == self._window:
             return
+        self._stop_server()  # it holds the weather file open
         for name, weather in self._weather.items():
             text = weather.text if window is None else weather.window(*window)
             (self.folder / "w" / name).write_bytes(text.encode("latin-1", errors="replace"))
@@ -300,6 +317,7 @@ class DSSATRunner:
         return True
 
     def _use_stock_files(self) -> None:
+        self._stop_server()
         self.trimmed = False
         stock = self.folder / "s"  # a short path: DSSAT truncates long ones
         if not stock.exists():
@@ -314,12 +332,28 @@ class DSSATRunner:
         treatment: int,
         reuse: tuple[SimulatedSeason, int] | None,
     ) -> SimulatedSeason:
-        for name in (*OUTPUT_FILES, "WARNING.OUT", "ERROR.OUT"):
-            (self.folder / name).unlink(missing_ok=True)
+        for path in self.folder.glob("*.OUT"):  # DSSAT appends to some files: start each run afresh
+            path.unlink()
         self._write_weather(start, forced_end)
         (self.folder / FILEX_NAME).write_text(filex)
         env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "DSSAT_HOME": f"{self._home}/"}
         self.runs += 1
+        if self.persistent:
+            try:
+                self._batch_server(filex, env).run(FILEX_NAME, treatment)
+                return parse_season(self.folder, start, forced_end, reuse)
+            except DSSATRunError as e:
+                batch_error = str(e).splitlines()[0]
+                self._stop_server()
+                self.persistent = False
+            season = self._execute(filex, start, forced_end, treatment, reuse)  # one process: the judge
+            warnings.warn(
+                f"DSSAT's batch mode failed ({batch_error}) where a single run did not; this runner "
+                f"({self.folder}) now starts one DSSAT process per run (slower).",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return season
         try:
             proc = subprocess.run(
                 [str(self.exe), "C", FILEX_NAME, str(treatment)],
@@ -336,12 +370,28 @@ class DSSATRunner:
                 f"DSSAT did not finish within {self.timeout_s:.0f} s (working folder {self.folder}); "
                 "raise timeout_s if the machine is slow"
             ) from None
+        stdout = proc.stdout
         try:
-            if proc.returncode != 0 or "terminated" in proc.stdout.lower():
+            if proc.returncode != 0 or "terminated" in stdout.lower():
                 raise DSSATRunError("DSSAT failed")
             return parse_season(self.folder, start, forced_end, reuse)
         except DSSATRunError as e:
-            raise DSSATRunError(f"{e}\n{self.diagnostics(proc.stdout)}") from None
+            raise DSSATRunError(f"{e}\n{self.diagnostics(stdout)}") from None
+
+    def _batch_server(self, filex: str, env: dict[str, str]) -> BatchServer:
+        """The live batch server for this FileX's weather (restarted when start, seed or method change)."""
+        key = (self._home, *_WEATHER_KEY.findall(filex))
+        if self._server is not None and (key != self._server_key or not self._server.alive):
+            self._stop_server()
+        if self._server is None:
+            self._server = BatchServer(self.exe, self.folder, env, self.timeout_s)
+            self._server_key = key
+        return self._server
+
+    def _stop_server(self) -> None:
+        if getattr(self, "_server", None) is not None:
+            self._server.close()
+            self._server = None
 
     def diagnostics(self, stdout: str) -> str:
         """DSSAT's own words: ERROR.OUT/MODEL.ERR, the end of WARNING.OUT and of stdout."""
@@ -359,6 +409,7 @@ class DSSATRunner:
         return "\n".join(parts)
 
     def close(self) -> None:
+        self._stop_server()
         shutil.rmtree(self.folder, ignore_errors=True)
         _OPEN_FOLDERS.discard(self.folder)
 
