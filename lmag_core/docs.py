@@ -130,13 +130,19 @@ action looks ahead twice the gap since the previous one (`lookahead="adaptive"`;
 and `maturity`), and only the output files that are parsed are written. The days before the new
 action are copied from the last run instead of parsed again.
 
-Most of a short run is DSSAT's start-up, so each environment gives DSSAT trimmed copies of the
+Each environment keeps one DSSAT process alive in batch mode, reading its run list from a named
+pipe: DSSAT finishes a season, then waits for the next line, so a run costs its simulated days
+without a process start (about half of a short run). Batch mode re-initialises every module per
+season (tests compare with fresh processes); it keeps the weather file open, so the process is
+restarted when the season's start or weather seed change, and the kernel kills it if Python dies.
+
+Much of a short run is still DSSAT's start-up, so each environment gives DSSAT trimmed copies of the
 files it parses whole at every start: the CO2 history (only the season's years), the cultivar and
-fertilizer tables (only the rows used), the weather file (only the days of the run), and
+fertilizer tables (only the rows used), the weather file (only the season's days), and
 DATA.CDE with the 27 codes the season summary looks up listed first. DSSAT uses the same values,
 so the outputs are identical (tests compare against runs on the stock files). If a run ever fails
-on the trimmed files, it is re-run on the stock ones, with a warning, and the environment stays on
-them. `benchmarks/env_throughput.py` measures all this against re-running the whole season every day.
+in the batch process, it is re-run in a single process; if it fails on the trimmed files, on the
+stock ones. A retry that succeeds warns, and the environment keeps the slower way from then on. `benchmarks/env_throughput.py` measures all this against re-running the whole season every day.
 """
 
 

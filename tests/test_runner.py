@@ -169,3 +169,27 @@ def test_a_broken_batch_process_falls_back_to_single_runs(season):
             fallback = run(batch, setup, m)
         assert not batch.persistent and server.proc.poll() is not None
         assert_same(fallback, run(stock, setup, m))
+
+
+def test_no_dssat_process_outlives_a_killed_python():
+    """SIGKILL skips every clean-up in Python: the kernel still takes the batch process down."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "from lmag_core import DSSATMaizeEnv\n"
+        "env = DSSATMaizeEnv(site='florida'); env.reset(seed=0); env.step(7)\n"
+        "print(env._runner._server.proc.pid, flush=True)\n"
+        "import time; time.sleep(60)\n"
+    )
+    python = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    pid = int(python.stdout.readline())
+    assert os.path.exists(f"/proc/{pid}")
+    python.send_signal(signal.SIGKILL)
+    python.wait()
+    deadline = time.monotonic() + 5
+    while os.path.exists(f"/proc/{pid}") and open(f"/proc/{pid}/stat").read().split()[2] != "Z":
+        assert time.monotonic() < deadline, "dscsm048 kept running after its Python process was killed"
+        time.sleep(0.05)

@@ -11,15 +11,19 @@ change weather inputs while a server lives (``DSSATRunner`` restarts it for a ne
 
 A season is done when DSSAT prints its summary line (``  n MZ  1 ...``); DSSAT's preconnected units are
 made unbuffered so that line arrives at once. A server that dies, times out or prints an error raises
-``DSSATRunError``; it is never left running (``close``, and at interpreter exit).
+``DSSATRunError``; it is never left running: ``close``, at interpreter exit, and on Linux the kernel kills
+it when our process dies any other way (``PR_SET_PDEATHSIG``).
 """
 
 from __future__ import annotations
 
 import atexit
+import ctypes
+import ctypes.util
 import os
 import re
 import select
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -34,6 +38,21 @@ HEADER = (
 MAX_PATH = 92  # width of the FILEX column of a DSSAT batch file
 _LIVE: set[subprocess.Popen] = set()
 _OWNER = {}  # Popen -> pid of the process that started it (a forked child must not kill its parent's)
+
+
+try:  # Linux prctl, resolved here: a child between fork and exec must not load libraries
+    _prctl = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+except (OSError, AttributeError):
+    _prctl = None
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """In the child: be killed when our Python process dies, even by SIGKILL (no atexit then)."""
+    if _prctl is not None:
+        _prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 @atexit.register
@@ -53,10 +72,12 @@ class BatchServer:
         os.mkfifo(fifo)
         self._stdout = b""
         env = {**env, "GFORTRAN_UNBUFFERED_PRECONNECTED": "y"}  # the summary line must not wait in a buffer
+        parent = os.getpid()
         self.proc = subprocess.Popen(
             [str(exe), "B", RUN_LIST],
             cwd=folder,
             env=env,
+            preexec_fn=lambda: _die_with_parent(parent),  # noqa: PLW1509 (no threads start DSSAT)
             stdin=subprocess.DEVNULL,  # on an error DSSAT waits for <ENTER>: end of input makes it exit
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
