@@ -121,6 +121,21 @@ def test_random_actions_equal_one_full_schedule_run(lookahead):
 
 
 @needs_data
+@pytest.mark.parametrize(
+    ("site", "weather"), [("zaragoza-1995", "fixed"), ("florida-1982", "historical"), ("florida", "generated")]
+)
+def test_random_actions_equal_a_fresh_run_on_every_site_and_weather(site, weather):
+    """Stepping (batch process, trimmed files, copied days) = a fresh DSSAT process on the stock files."""
+    env = DSSATMaizeEnv(site=site, weather=weather)
+    rng = np.random.default_rng(11)
+    for seed in (1, 2):  # two seasons: a new year or weather seed restarts the batch process
+        observations, _, info = run_season(env, actions=lambda e, o: int(rng.integers(25)), seed=seed)
+        assert info["dssat_runs"] > 50
+        assert_same_season(observations, single_run(env, env.management))
+    env.close()
+
+
+@needs_data
 def test_guideline_equals_one_full_schedule_run_and_is_cheap(florida):
     observations, total, info = run_season(florida, policy=make_baseline("florida-guideline"))
     assert_same_season(observations, single_run(florida, florida.management))
