@@ -171,25 +171,39 @@ def test_a_broken_batch_process_falls_back_to_single_runs(season):
         assert_same(fallback, run(stock, setup, m))
 
 
-def test_no_dssat_process_outlives_a_killed_python():
-    """SIGKILL skips every clean-up in Python: the kernel still takes the batch process down."""
+def test_a_killed_python_leaves_no_dssat_process_and_its_folder_is_swept(monkeypatch):
+    """SIGKILL skips every clean-up in Python: the kernel takes the batch process down, the next runner
+    removes the orphaned working folder."""
+    import shutil
     import signal
     import subprocess
     import sys
+    import tempfile
     import time
 
+    short = tempfile.mkdtemp(prefix="lt-", dir="/tmp")  # DSSAT cuts paths beyond 80 characters
+    monkeypatch.setenv("LMAG_TMP", short)
     script = (
         "from lmag_core import DSSATMaizeEnv\n"
         "env = DSSATMaizeEnv(site='florida'); env.reset(seed=0); env.step(7)\n"
-        "print(env._runner._server.proc.pid, flush=True)\n"
+        "print(env._runner._server.proc.pid, env._runner.folder, flush=True)\n"
         "import time; time.sleep(60)\n"
     )
     python = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    pid = int(python.stdout.readline())
-    assert os.path.exists(f"/proc/{pid}")
-    python.send_signal(signal.SIGKILL)
-    python.wait()
-    deadline = time.monotonic() + 5
-    while os.path.exists(f"/proc/{pid}") and open(f"/proc/{pid}/stat").read().split()[2] != "Z":
-        assert time.monotonic() < deadline, "dscsm048 kept running after its Python process was killed"
-        time.sleep(0.05)
+    try:
+        pid, folder = python.stdout.readline().split()
+        assert os.path.exists(f"/proc/{pid}") and os.path.isdir(folder)
+        python.send_signal(signal.SIGKILL)
+        python.wait()
+        deadline = time.monotonic() + 5
+        while os.path.exists(f"/proc/{pid}") and open(f"/proc/{pid}/stat").read().split()[2] != "Z":
+            assert time.monotonic() < deadline, "dscsm048 kept running after its Python process was killed"
+            time.sleep(0.05)
+        assert os.path.isdir(folder)  # nothing could remove it at the kill ...
+        with DSSATRunner({}) as runner:  # ... the next runner does
+            assert not os.path.exists(folder) and str(runner.folder.parent) == short
+    finally:
+        python.kill()
+        python.wait()
+        python.stdout.close()
+        shutil.rmtree(short, ignore_errors=True)

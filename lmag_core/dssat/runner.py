@@ -26,6 +26,26 @@ _OPEN_FOLDERS: set[Path] = set()  # removed at interpreter exit if close() was n
 def _remove_open_folders() -> None:
     for folder in list(_OPEN_FOLDERS):
         shutil.rmtree(folder, ignore_errors=True)
+FOLDER_PREFIX = "lmag-"
+OWNER_FILE = "owner.pid"  # the process a working folder belongs to
+
+
+def remove_orphan_folders(parent: Path) -> None:
+    """Remove working folders whose process is gone (killed: no close(), no atexit)."""
+    try:
+        candidates = [p for p in parent.iterdir() if p.name.startswith(FOLDER_PREFIX)]
+    except OSError:
+        return
+    for folder in candidates:
+        try:
+            pid = int((folder / OWNER_FILE).read_text())
+            os.kill(pid, 0)  # raises if no such process
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except (OSError, ValueError):  # not ours, not readable, or a live process of another user
+            continue
+
+
 CO2_FILE = "CO2048.WDA"
 CUL_FILE = "MZCER048.CUL"  # CERES-Maize cultivars
 FERTILIZER_FILE = "FERCH048.SDA"  # fertilizer properties, read whole at every start
@@ -184,8 +204,11 @@ class DSSATRunner:
         self.home = find_standard_data()
         self.timeout_s = timeout_s
         # DSSAT truncates long paths (80 characters): keep the folder name short.
-        self.folder = Path(tempfile.mkdtemp(prefix="lmag-", dir=os.environ.get("LMAG_TMP")))
+        parent = Path(os.environ.get("LMAG_TMP") or tempfile.gettempdir())
+        remove_orphan_folders(parent)
+        self.folder = Path(tempfile.mkdtemp(prefix=FOLDER_PREFIX, dir=parent))
         _OPEN_FOLDERS.add(self.folder)
+        (self.folder / OWNER_FILE).write_text(str(os.getpid()))
         self.runs = 0  # DSSAT executions so far (the cost the environment minimises)
         self.persistent = persistent
         self._server: BatchServer | None = None
