@@ -15,8 +15,6 @@ import numpy as np
 
 from ..errors import DSSATRunError
 
-OUTPUT_FILES = ("PlantGro.OUT", "PlantN.OUT", "SoilWat.OUT", "SoilNi.OUT", "ET.OUT", "Weather.OUT", "OVERVIEW.OUT")
-
 MATURITY = 10  # RSTG code of physiological maturity in OVERVIEW.OUT
 _MONTHS = {m: i + 1 for i, m in enumerate("JAN FEB MAR APR MAY JUN JUL AUG SEP OCT NOV DEC".split())}
 _STAGE_LINE = re.compile(r"^\s*(\d{1,2}) ([A-Z]{3})\s+(-?\d+) (.{10})\s.*\s(\d+)\s*$")
@@ -113,7 +111,7 @@ def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[st
     return out
 
 
-# Columns read from each daily file; the first entry of each is that file's table in SimulatedSeason.raw.
+# The daily files and columns parsed, by the name of their table in SimulatedSeason.raw.
 _COLUMNS = {
     "crop": ("PlantGro.OUT", ["DAP", "DTTD", "GWAD", "NSTD", "RDPD", "WSPD", "CWAD", "L#SD", "LAID"]),
     "water": ("SoilWat.OUT", ["IRRC", "ROFC", "DTWT"]),  # + the SW*D layer columns

@@ -282,7 +282,7 @@ class DSSATRunner:
             h.joinpath(*key).write_bytes(text.encode("latin-1", errors="replace"))
 
     def _write_weather(self, start: dt.date, end: dt.date | None) -> None:
-        """Trimmed mode: each weather file cut to the run's days (stock mode: the whole files)."""
+        """Weather files cut to the run's days (trimmed), to the season (trimmed, batch), or whole (stock)."""
         if end is not None and not self.persistent:
             end = end + dt.timedelta(WEATHER_MARGIN_DAYS)
         else:
@@ -393,13 +393,12 @@ class DSSATRunner:
                 f"DSSAT did not finish within {self.timeout_s:.0f} s (working folder {self.folder}); "
                 "raise timeout_s if the machine is slow"
             ) from None
-        stdout = proc.stdout
         try:
-            if proc.returncode != 0 or "terminated" in stdout.lower():
+            if proc.returncode != 0 or "terminated" in proc.stdout.lower():
                 raise DSSATRunError("DSSAT failed")
             return parse_season(self.folder, start, forced_end, reuse)
         except DSSATRunError as e:
-            raise DSSATRunError(f"{e}\n{self.diagnostics(stdout)}") from None
+            raise DSSATRunError(f"{e}\n{self.diagnostics(proc.stdout)}") from None
 
     def _batch_server(self, filex: str, env: dict[str, str]) -> BatchServer:
         """The live batch server for this FileX's weather (restarted when start, seed or method change)."""
