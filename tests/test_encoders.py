@@ -27,7 +27,7 @@ def test_registry_builds_by_name_and_rejects_unknown():
     assert isinstance(make_encoder("descriptive", numbers="physical"), DescriptiveEncoder)
     with pytest.raises(ValueError, match="unknown encoder"):
         make_encoder("verbose")
-    with pytest.raises(ValueError, match="normalised integers only"):
+    with pytest.raises(ValueError, match="compact encoder writes normalised numbers only"):
         make_encoder("compact", numbers="physical")
     with pytest.raises(ValueError, match="numbers must be"):
         make_encoder("descriptive", numbers="words")

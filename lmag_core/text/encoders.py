@@ -48,6 +48,7 @@ class Encoder(ABC):
     """
 
     name: str
+    number_formats: tuple[str, ...] = NUMBER_FORMATS  # what ``numbers`` may be for this encoder
 
     def __init__(
         self,
@@ -58,6 +59,11 @@ class Encoder(ABC):
     ) -> None:
         if numbers not in NUMBER_FORMATS:
             raise ValueError(f"numbers must be one of {NUMBER_FORMATS}, got {numbers!r}")
+        if numbers not in self.number_formats:
+            raise ValueError(
+                f"the {self.name} encoder writes {' or '.join(self.number_formats)} numbers only; "
+                "use the descriptive encoder for physical numbers"
+            )
         self.normaliser = Normaliser(variables, n_layers)
         self.variables = self.normaliser.names
         self.numbers = numbers
@@ -92,21 +98,8 @@ class CompactEncoder(Encoder):
     """Normalised integers only, space-separated, in schema order (the paper's 27-token state)."""
 
     name = "compact"
-
-    def __init__(
-        self,
-        variables: Sequence[str] = STATE_VARIABLES,
-        numbers: str = "normalised",
-        n_layers: int | None = None,
-        tokenizer=None,
-    ) -> None:
-        if numbers != "normalised":
-            raise ValueError(
-                "the compact encoder writes normalised integers only (one token each); "
-                "use the descriptive encoder for physical numbers"
-            )
-        super().__init__(variables, numbers, n_layers, tokenizer)
-        self._table: IntegerTokenTable | None = None
+    number_formats = ("normalised",)  # one token per value
+    _table: IntegerTokenTable | None = None  # built on first use
 
     @property
     def table(self) -> IntegerTokenTable:
@@ -133,15 +126,6 @@ class DescriptiveEncoder(Encoder):
     """One sentence per value: label, number and (physical numbers only) unit."""
 
     name = "descriptive"
-
-    def __init__(
-        self,
-        variables: Sequence[str] = STATE_VARIABLES,
-        numbers: str = "normalised",
-        n_layers: int | None = None,
-        tokenizer=None,
-    ) -> None:
-        super().__init__(variables, numbers, n_layers, tokenizer)
 
     def encode(self, obs: Observation) -> str:
         if self.numbers == "normalised":
