@@ -72,7 +72,7 @@ def ours(env, choose, seed):
 
 def naive(env, applied):
     """Re-run the whole season every day with the schedule so far (standard outputs, stock files)."""
-    setup = env._setup
+    setup = env.simulator.setup
     controls = dataclasses.replace(setup.controls, outputs="standard")
     m = Management()
     with DSSATRunner(setup.inputs) as runner:
@@ -94,7 +94,7 @@ def make_policy(policy: str, env_kw: dict):
         return env, (lambda obs: int(rng.integers(25))), None
     env = DSSATMaizeEnv(**env_kw, action_format="dict")
     base = make_baseline(policy)
-    return env, base.act, base
+    return env, (lambda obs: base.decide(obs).env_action()), base
 
 
 def main():
@@ -145,7 +145,7 @@ def main():
     env.reset(seed=0)
     clock = Clock()
     for _ in range(10):
-        env._run(Management(), None)
+        env.simulator.run(Management(), None)
     floor_wall, floor_cpu = clock.read()
     env.close()
     print(

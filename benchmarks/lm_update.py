@@ -40,7 +40,7 @@ import time
 import numpy as np
 import torch
 
-from lmag_core.agents import MINILM, RANDOM_DISTILBERT, LMQNetworkConfig, load_encoder, make_online_and_target
+from lmag_core.agents import MINILM, RANDOM_DISTILBERT, LMQNetwork, LMQNetworkConfig, load_encoder
 from lmag_core.text.tokens import default_token_table
 
 GAMMA = 0.99  # discount factor (paper)
@@ -59,8 +59,11 @@ class UpdateTimer:
 
     def __init__(self, model, mode: str, cache_size: int) -> None:
         training_mode, _, pooling = mode.partition("+")
-        config = LMQNetworkConfig(mode=training_mode, top_k=1, pooling=pooling or "flatten", cache_size=cache_size)
-        self.online, self.target = make_online_and_target(config, encoder_model=copy.deepcopy(model))
+        config = LMQNetworkConfig(
+            mode=training_mode, top_k=1, pooling=pooling or "flatten", cache_size=cache_size
+        )
+        self.online = LMQNetwork(config, encoder_model=copy.deepcopy(model))
+        self.target = self.online.make_target()
         # fused Adam: a 3x faster step than the default on this CPU
         self.optimiser = torch.optim.Adam(self.online.trainable_parameters(), lr=LEARNING_RATE, fused=True)
         self.warm: set[int] = set()
@@ -100,7 +103,7 @@ def make_batch(rng: np.random.Generator, size: int) -> dict:
 
 def acting_ms(model, repeats: int, rng: np.random.Generator) -> float:
     """Median ms from one state's token ids to its 25 Q-values (full forward, no cache)."""
-    online, _ = make_online_and_target(LMQNetworkConfig(mode="full"), encoder_model=copy.deepcopy(model))
+    online = LMQNetwork(LMQNetworkConfig(mode="full"), encoder_model=copy.deepcopy(model))
     online.eval()
     times = []
     with torch.no_grad():
@@ -124,7 +127,9 @@ def main() -> None:
         help="training modes; '+cls' pools the [CLS] vector instead of flattening all tokens",
     )
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds over all modes")
-    parser.add_argument("--repeats", type=int, default=5, help="timed updates per cell and round (cached modes)")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="timed updates per cell and round (cached modes)"
+    )
     parser.add_argument("--full-repeats", type=int, default=1, help="timed updates per cell and round, full")
     parser.add_argument("--act-repeats", type=int, default=50, help="acting latency repeats")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")

@@ -44,7 +44,7 @@ def main() -> None:
         name = args.baseline or get_site(args.site).baseline
         target = float(evaluate(make_baseline(name), site=args.site, reward=args.reward).summary.loc["mean", "return"])
     overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
-    config = DQNConfig.for_agent(args.agent, site=args.site, reward=args.reward, lm_mode=args.mode,
+    config = DQNConfig.for_agent(args.agent, site=args.site, reward=args.reward, lm={"mode": args.mode},
                                  episodes=1_000_000, n_envs=args.n_envs, seed=args.seed, eval_every=args.eval_every,
                                  checkpoint_every=50, **overrides)
     start = time.time()

@@ -22,8 +22,8 @@ from lmag_core.agents.policy import make_agent, split_batch
 from lmag_core.agents.replay import ReplayBuffer
 from lmag_core.training import make_vector_env
 
-AGENTS = {"mlp": {"agent": "mlp"}, "lm-full": {"agent": "lm", "lm_mode": "full"},
-          "lm-top-k": {"agent": "lm", "lm_mode": "top-k"}, "lm-frozen": {"agent": "lm", "lm_mode": "frozen"}}
+AGENTS = {"mlp": {"agent": "mlp"}, "lm-full": {"agent": "lm", "lm": {"mode": "full"}},
+          "lm-top-k": {"agent": "lm", "lm": {"mode": "top-k"}}, "lm-frozen": {"agent": "lm", "lm": {"mode": "frozen"}}}
 
 
 def env_steps_per_s(config: DQNConfig, agent, steps: int, seed: int = 0) -> tuple[float, list[dict]]:

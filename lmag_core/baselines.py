@@ -13,7 +13,7 @@ from __future__ import annotations
 import operator
 from dataclasses import dataclass, field
 
-import numpy as np
+from .policy import Decision
 
 _OPS = {"<": operator.lt, "<=": operator.le, ">=": operator.ge, ">": operator.gt, "==": operator.eq, "!=": operator.ne}
 
@@ -76,11 +76,10 @@ def _holds(cond: list, obs: dict, next_day: bool) -> bool:
 
 @dataclass
 class RulePolicy:
-    """A baseline policy interpreted from its spec; act(obs) → ``{'anfer': kg N/ha, 'amir': mm}``."""
+    """A baseline policy interpreted from its spec; a :class:`~lmag_core.policy.Policy`."""
 
     name: str
     spec: dict
-    action_format: str = "amounts"
     _fired: dict = field(default_factory=dict, init=False)
     _day: int = field(default=0, init=False)
     _last_irrigation: int | None = field(default=None, init=False)
@@ -89,7 +88,8 @@ class RulePolicy:
     def reset(self) -> None:
         self._fired, self._day, self._last_irrigation, self._irrigations = {}, 0, None, 0
 
-    def amounts(self, obs: dict) -> tuple[float, float]:
+    def decide(self, obs: dict) -> Decision:
+        """The amounts for the next day (kg N/ha, mm); call once per day, in order."""
         self._day += 1
         n = 0.0
         for i, event in enumerate(self.spec.get("fertilizer", [])):
@@ -111,11 +111,7 @@ class RulePolicy:
                 w = float(band["mm"])
                 self._last_irrigation = self._day
                 self._irrigations += 1
-        return n, w
-
-    def act(self, obs: dict) -> dict:
-        n, w = self.amounts(obs)
-        return {"anfer": np.array([n], dtype=np.float32), "amir": np.array([w], dtype=np.float32)}
+        return Decision(float(n), float(w), self.name)
 
 
 def available_baselines() -> list[str]:

@@ -47,7 +47,10 @@ def _check_reward(reward: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.agents.dqn import AGENTS, ENV_MODES, DQNConfig
+    from lmag_core.agents.lm_qnetwork import MODES
+    from lmag_core.evaluation import DISTRIBUTIONS
+    from lmag_core.runs import POINTERS
 
     defaults = DQNConfig()
     parser = argparse.ArgumentParser(
@@ -60,35 +63,35 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Train a DQN agent; defaults are the paper's reference hyperparameters "
                                    "(MLP: batch 1024, update every 4, target copy every 120).")
     t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its latest checkpoint")
+    t.add_argument("--config", metavar="FILE", help="the DQNConfig in FILE (JSON) instead of --site/--reward/--agent; other flags still apply")
     t.add_argument("--site", default=defaults.site, help="site (default %(default)s)")
     t.add_argument("--weather", default=None, help="fixed, historical or generated (default: the site's)")
     t.add_argument("--reward", default=defaults.reward, help="training reward preset RF1..RF5 (default %(default)s)")
     t.add_argument("--weights", help="custom reward weights 'w1,w2,w3[,w4]' (overrides --reward)")
-    t.add_argument("--env-mode", default="all", choices=["all", "fertilization", "irrigation"],
+    t.add_argument("--env-mode", default=defaults.env_mode, choices=ENV_MODES,
                    help="what the agent controls (default %(default)s)")
-    t.add_argument("--agent", default=defaults.agent, choices=["lm", "mlp"], help="Q-network (default %(default)s)")
-    t.add_argument("--mode", default=None, choices=["full", "top-k", "frozen"],
-                   help=f"LM training mode (default {defaults.lm_mode})")
+    t.add_argument("--agent", default=defaults.agent, choices=AGENTS, help="Q-network (default %(default)s)")
+    t.add_argument("--mode", default=None, choices=MODES, help=f"LM training mode (default {defaults.lm.mode})")
     t.add_argument("--top-k", type=int, default=None, help="trainable top layers in top-k mode")
-    t.add_argument("--encoder", default=None, help=f"LM encoder name or folder (default {defaults.lm_encoder})")
+    t.add_argument("--encoder", default=None, help=f"LM encoder name or folder (default {defaults.lm.encoder})")
     t.add_argument("--hidden", default=None, help="MLP hidden sizes, e.g. 256,256,256,256,256")
     t.add_argument("--episodes", type=int, default=None, help=f"training seasons (default {defaults.episodes})")
     t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     t.add_argument("--n-envs", type=int, default=None, help="parallel environments (subprocesses when > 1)")
     t.add_argument("--max-episode-steps", type=int, default=None, help="truncate seasons (for quick tests)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any other DQNConfig field, e.g. --set batch_size=64 --set double_dqn=true")
+                   help="any other DQNConfig field, e.g. --set batch_size=64 --set double_dqn=true --set lm.pooling=cls")
     t.add_argument("--out", help="run folder (default runs/<site>__<reward>__<agent>__<seed>__<time>)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     e = sub.add_parser("evaluate", help="evaluate a trained run, an agent folder or a baseline",
                        description="Greedy evaluation: N, irrigation, yield, leaching and RF1..RF5 per season.")
     e.add_argument("--policy", required=True, help="run folder, agent folder or baseline name")
-    e.add_argument("--checkpoint", default="best", choices=["best", "latest"], help="which checkpoint of a run")
+    e.add_argument("--checkpoint", default="best", choices=list(POINTERS), help="which checkpoint of a run")
     _add_eval_args(e)
     e.add_argument("--noise", default=None,
                    help="'table6' runs the paper's measurement-noise study (episodes = repeats per setting)")
-    e.add_argument("--distribution", default="uniform", choices=["uniform", "gaussian"], help="noise distribution")
+    e.add_argument("--distribution", default=DISTRIBUTIONS[0], choices=DISTRIBUTIONS, help="noise distribution")
 
     b = sub.add_parser("baseline", help="evaluate every baseline on a site (the table of Tables 2/3)")
     _add_eval_args(b)
@@ -108,55 +111,69 @@ def _add_eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="write <out>.csv, <out>_summary.csv and <out>.md")
 
 
-def _parse_value(text: str):
-    import json
-
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def _train(args) -> int:
-    from dataclasses import fields
-
+    from lmag_core import runs
     from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.errors import ConfigError
     from lmag_core.training import train
 
     if args.resume:
-        if not (Path(args.resume) / "config.json").is_file():
-            raise _UsageError(f"{args.resume} is not a run folder (no config.json)")
+        if not runs.is_run_folder(args.resume):
+            raise _UsageError(f"{args.resume} is not a run folder (no {runs.CONFIG_FILE})")
         run = train(resume=args.resume, episodes=args.episodes, progress=not args.no_progress)
         print(run)
         return 0
-    values = DQNConfig.for_agent(args.agent).to_dict()  # the agent's reference hyperparameters
-    values.update({"site": args.site, "env_mode": args.env_mode})
-    values["reward"] = _check_reward(args.weights if args.weights else args.reward)
-    optional = {"weather": args.weather, "lm_mode": args.mode, "lm_top_k": args.top_k, "lm_encoder": args.encoder,
-                "episodes": args.episodes, "seed": args.seed, "n_envs": args.n_envs,
+    if args.config:
+        try:
+            values = DQNConfig.from_json(args.config).to_dict()
+        except ConfigError as err:
+            raise _UsageError(str(err)) from None
+    else:
+        values = DQNConfig.for_agent(args.agent).to_dict()  # the agent's reference hyperparameters
+        values.update({"site": args.site, "env_mode": args.env_mode})
+        values["reward"] = _check_reward(args.weights if args.weights else args.reward)
+    optional = {"weather": args.weather, "episodes": args.episodes, "seed": args.seed, "n_envs": args.n_envs,
                 "max_episode_steps": args.max_episode_steps}
     values.update({k: v for k, v in optional.items() if v is not None})
+    lm = {"mode": args.mode, "top_k": args.top_k, "encoder": args.encoder}
+    values["lm"].update({k: v for k, v in lm.items() if v is not None})
     if args.hidden:
         try:
             values["mlp_hidden_sizes"] = [int(h) for h in args.hidden.split(",")]
         except ValueError:
             raise _UsageError(f"--hidden must be integers like 256,256,256, got {args.hidden!r}") from None
-    known = {f.name for f in fields(DQNConfig)}
     for item in args.set:
-        key, sep, text = item.partition("=")
-        if not sep or key not in known:
-            raise _UsageError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(known))}")
-        values[key] = _parse_value(text)
+        _set_value(values, item)
     _check_site(values["site"], values["weather"])
     try:
         config = DQNConfig.from_dict(values)
-    except (TypeError, ValueError) as err:
+    except ConfigError as err:
         raise _UsageError(str(err)) from None
-    if args.out and (Path(args.out) / "config.json").exists():
+    if args.out and runs.is_run_folder(args.out):
         raise _UsageError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     run = train(config, args.out, progress=not args.no_progress)
     print(run)
     return 0
+
+
+def _set_value(values: dict, item: str) -> None:
+    """Apply ``--set KEY=VALUE`` (``lm.KEY`` for the LM settings); the value is read as JSON, else text."""
+    import json
+
+    key, sep, text = item.partition("=")
+    *parents, leaf = key.split(".")
+    target = values
+    for parent in parents:
+        target = target.get(parent) if isinstance(target.get(parent), dict) else None
+        if target is None:
+            break
+    known = sorted(k for k in values if k != "format_version") + [f"lm.{k}" for k in values["lm"]]
+    if not sep or target is None or leaf not in target or leaf == "format_version":
+        raise _UsageError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+    try:
+        target[leaf] = json.loads(text)
+    except json.JSONDecodeError:
+        target[leaf] = text
 
 
 def _write(result_table, args, markdown: str, frame=None) -> None:
@@ -169,13 +186,13 @@ def _write(result_table, args, markdown: str, frame=None) -> None:
 
 
 def _evaluate(args) -> int:
+    from lmag_core import runs
     from lmag_core.agents.dqn import DQNConfig
-    from lmag_core.agents.policy import load_policy
     from lmag_core.baselines import BASELINES
+    from lmag_core.catalog import load_policy
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
 
-    run_config = Path(args.policy) / "config.json"
-    trained = DQNConfig.from_json(run_config) if run_config.is_file() else None
+    trained = DQNConfig.from_json(Path(args.policy) / runs.CONFIG_FILE) if runs.is_run_folder(args.policy) else None
     site = args.site or (trained.site if trained else "florida-1982")
     mode = trained.env_mode if trained else "all"  # what the agent controls, as in training
     _check_site(site, args.weather)
@@ -216,12 +233,8 @@ def _baseline(args) -> int:
 
 
 def _data(args) -> int:
-    try:
-        from lmag_core import data
-    except ImportError:
-        print("lmag data download is not available in this version (no lmag_core.data module); "
-              "set LMAG_DSSAT_DATA to a folder holding DSSAT's public data instead.")
-        return 1
+    from lmag_core import data
+
     data.download()
     return 0
 

@@ -1,15 +1,76 @@
-"""Configuration is data: dataclasses saved as version-stamped JSON, loaded with unknown keys refused."""
+"""Configuration is data: dataclasses saved as version-stamped JSON, loaded with unknown keys refused.
+
+``from_dict`` checks every field once against its type annotation (bool, int, float, str, tuples of int,
+``X | None``, nested config dataclasses) and names the field that is wrong; the CLI, the Python API and the
+widgets all build configs through it, so they share that one check. Range checks live in each config's
+``__post_init__``.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
+import types
+import typing
 from dataclasses import asdict, fields
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
+
+from .errors import ConfigError
+
+
+def _check(owner: str, name: str, hint: Any, value: Any) -> Any:
+    """``value`` as the type ``hint`` (a JSON list becomes a tuple); ConfigError if it is not one."""
+    where = f"{owner}.{name}"
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in (o for o in options if o is not type(None)):
+            try:
+                return _check(owner, name, option, value)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}={value!r} is none of {hint}")
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        if isinstance(value, hint):
+            return value
+        if isinstance(value, dict) and issubclass(hint, JSONConfig):
+            return hint.from_dict(value)
+        raise ConfigError(f"{where} must be a {hint.__name__} or a dict of its fields, got {value!r}")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        item = typing.get_args(hint)[0]
+        return tuple(_check(owner, f"{name}[{i}]", item, v) for i, v in enumerate(value))
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a dict, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ConfigError(f"{where} must be a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    return value
 
 
 class JSONConfig:
-    """Mixin for a config dataclass: ``to_dict``/``from_dict``/``to_json``/``from_json``."""
+    """Mixin for a config dataclass: ``to_dict``/``from_dict``/``to_json``/``from_json``, typed and nested."""
 
     format_version: ClassVar[int] = 1
 
@@ -18,16 +79,33 @@ class JSONConfig:
 
     @classmethod
     def from_dict(cls, data: dict):
-        """Inverse of ``to_dict``; unknown keys or another format version raise ValueError."""
+        """Inverse of ``to_dict``: unknown keys, another format version or a value of the wrong type raise."""
         data = dict(data)
         version = data.pop("format_version", cls.format_version)
         if version != cls.format_version:
-            raise ValueError(f"{cls.__name__} format version {version} is not supported (expected {cls.format_version})")
+            raise ConfigError(f"{cls.__name__} format version {version} is not supported (expected {cls.format_version})")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown {cls.__name__} keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**data)
+            raise ConfigError(f"unknown {cls.__name__} keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        hints = typing.get_type_hints(cls)
+        values = {k: _check(cls.__name__, k, hints[k], v) for k, v in data.items()}
+        try:
+            return cls(**values)
+        except ConfigError:
+            raise
+        except ValueError as err:  # a range check in __post_init__
+            raise ConfigError(f"{cls.__name__}: {err}") from None
+
+    def replace(self, **changes):
+        """A copy with ``changes``, checked like ``from_dict`` (nested configs accept dicts of changes)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for key, value in changes.items():
+            current = values.get(key)
+            if isinstance(current, JSONConfig) and isinstance(value, dict):
+                value = current.replace(**value)
+            values[key] = value
+        return type(self).from_dict(values)
 
     def to_json(self, path: str | Path) -> Path:
         path = Path(path)
@@ -36,4 +114,12 @@ class JSONConfig:
 
     @classmethod
     def from_json(cls, path: str | Path):
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ConfigError(f"{path}: not a readable {cls.__name__} JSON file ({err})") from None
+        try:
+            return cls.from_dict(data)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None

@@ -34,3 +34,7 @@ class InvalidWeightsError(LmagError, ValueError):
 
 class ModelNotAvailableError(LmagError):
     """A language model that cannot be loaded offline."""
+
+
+class ConfigError(LmagError, ValueError):
+    """A configuration value of the wrong type or out of range; the message names the field."""

@@ -5,12 +5,13 @@
 irrigation (mm), grain yield (kg/ha), nitrate leaching (kg N/ha) and the season's cumulative reward under
 each preset RF1-RF5 (and under ``reward``, as ``return``, when given).
 
-A policy is anything with ``reset()`` and ``act(obs)`` and an ``action_format``: ``"discrete"`` (the DQN
-agents, actions 0..24) or ``"amounts"`` (the baselines, ``{'anfer': kg, 'amir': mm}``).
+A policy is any :class:`~lmag_core.policy.Policy` (``reset()``, ``decide(obs) -> Decision``), or what
+:func:`~lmag_core.catalog.load_policy` accepts (a baseline name, an agent or run folder). Each season's
+totals come from :class:`~lmag_core.totals.SeasonTotals`, fed by the environment's ``info``.
 
 Measurement noise (Table 6) perturbs what the policy *observes*, never the simulation: an
 :class:`ObservationNoise` wrapper adds noise to the observation dict each day, while rewards, yield and
-leaching come from the noise-free simulation. A noise setting is data, ``{variable: {kind: scale}}``:
+leaching come from the noise-free simulation (``info``). A noise setting is data, ``{variable: {kind: scale}}``:
 
 * ``{"absolute": a}``: x + a·u (soil water ±0.02 cm³/cm³, temperature ±1 °C);
 * ``{"relative": a}``: x·(1 + a·u) (solar radiation ±2 %, LAI ±10 %, rainfall at 90 % accuracy = ±10 %).
@@ -31,10 +32,13 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from lmag_core.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.catalog import load_policy
+from lmag_core.policy import Policy
+from lmag_core.rewards import PRESETS, as_weights
+from lmag_core.totals import TOTAL_FIELDS, SeasonTotals
 from lmag_core.variables import variable
 
-METRICS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", *PRESETS)
+METRICS = (*TOTAL_FIELDS, *PRESETS)
 METRIC_LABELS = {
     "n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
     "leaching_kg_ha": "N leaching (kg/ha)", "return": "Return",
@@ -61,7 +65,7 @@ TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
 
 
 class ObservationNoise(gym.ObservationWrapper):
-    """Adds measurement noise to the observed variables; ``true_observation`` keeps the noise-free one."""
+    """Adds measurement noise to the observed variables (``info`` keeps the noise-free quantities)."""
 
     def __init__(self, env: gym.Env, noise: Mapping[str, Mapping[str, float]], distribution: str = "uniform",
                  seed: int | None = None) -> None:
@@ -75,7 +79,6 @@ class ObservationNoise(gym.ObservationWrapper):
         self.noise = {k: dict(v) for k, v in noise.items()}
         self.distribution = distribution
         self.rng = np.random.default_rng(seed)
-        self.true_observation: dict | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -88,7 +91,6 @@ class ObservationNoise(gym.ObservationWrapper):
         return self.rng.standard_normal(size=shape)
 
     def observation(self, obs: dict) -> dict:
-        self.true_observation = obs
         noisy = dict(obs)
         for name, spec in self.noise.items():
             x = np.asarray(obs[name], dtype=np.float64)
@@ -145,14 +147,13 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def make_eval_env(policy, site: str = "florida-1982", weather: str | None = None, mode: str = "all",
+def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: str = "all",
                   noise: Mapping | None = None, distribution: str = "uniform", max_episode_steps: int | None = None,
                   noise_seed: int | None = None) -> gym.Env:
-    """The environment a policy is evaluated in (action format from the policy; optional observation noise)."""
+    """The environment a policy is evaluated in (dict actions: a Decision's amounts; optional observation noise)."""
     from lmag_core.env import DSSATMaizeEnv
 
-    fmt = "discrete" if getattr(policy, "action_format", "discrete") == "discrete" else "dict"
-    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format=fmt)
+    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format="dict")
     if max_episode_steps is not None:
         env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
     if noise:
@@ -160,33 +161,17 @@ def make_eval_env(policy, site: str = "florida-1982", weather: str | None = None
     return env
 
 
-def run_season(policy, env: gym.Env, seed: int, reward: RewardWeights | None = None) -> dict:
-    """One greedy season of ``policy`` in ``env``; the row of totals."""
+def play_season(policy: Policy, env: gym.Env, seed: int, reward=None) -> dict:
+    """One season of ``policy`` in ``env``; its totals (and the return under ``reward`` as ``return``)."""
     obs, info = env.reset(seed=seed)
     policy.reset()
-    row = {"seed": seed, "n_kg_ha": 0.0, "irrigation_mm": 0.0, "yield_kg_ha": np.nan, "leaching_kg_ha": 0.0,
-           **dict.fromkeys(PRESETS, 0.0), "steps": 0}
-    if reward is not None:
-        row["return"] = 0.0
+    totals = SeasonTotals(extra={"return": reward} if reward is not None else {})
     done = False
     while not done:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs))
-        true_obs = getattr(env, "true_observation", None) or obs
-        leached = float(true_obs["tleachd"])
-        n, w = info["n_kg_ha"], info["irrigation_mm"]
-        row["n_kg_ha"] += n
-        row["irrigation_mm"] += w
-        row["leaching_kg_ha"] += leached
-        for key in PRESETS:
-            row[key] += info["rewards"][key]
-        if terminated:
-            row["yield_kg_ha"] = info["grain_yield_kg_ha"]
-        if reward is not None:
-            row["return"] += reward.reward(info["grain_yield_kg_ha"], n, w, leached)
-        row["steps"] += 1
+        obs, _, terminated, truncated, info = env.step(policy.decide(obs).env_action())
+        totals.add(info, terminated)
         done = terminated or truncated
-    row["dssat_runs"] = info["dssat_runs"]  # the env counts this episode's runs
-    return row
+    return {"seed": seed, **totals.row()}
 
 
 def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
@@ -194,12 +179,14 @@ def evaluate(policy, site: str = "florida-1982", weather: str | None = None, epi
              max_episode_steps: int | None = None, name: str | None = None) -> EvaluationResult:
     """Run ``episodes`` seasons (seeds ``seed``, ``seed + 1``, ...) and summarise them.
 
-    ``reward`` (a preset name, weights or 'w1,w2,w3,w4') adds a ``return`` column under that reward.
+    ``policy`` is a Policy or what ``load_policy`` accepts. ``reward`` (a preset name, weights or
+    'w1,w2,w3,w4') adds a ``return`` column under that reward.
     """
+    policy = load_policy(policy)
     weights = as_weights(reward) if reward is not None else None
-    env = make_eval_env(policy, site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed)
+    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed)
     try:
-        rows = [{"episode": i, **run_season(policy, env, seed + i, weights)} for i in range(episodes)]
+        rows = [{"episode": i, **play_season(policy, env, seed + i, weights)} for i in range(episodes)]
     finally:
         env.close()
     frame = pd.DataFrame(rows)

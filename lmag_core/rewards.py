@@ -15,7 +15,7 @@ from .errors import InvalidWeightsError
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms: w1 per kg/ha of yield, w2 per kg N/ha, w3 per mm, w4 per kg N/ha leached."""
+    """Weights of the reward terms: w1 per kg/ha of yield, w2 per kg N/ha, w3 per mm, w4 per kg N/ha leached (all >= 0)."""
 
     w1: float
     w2: float
@@ -31,6 +31,8 @@ class RewardWeights:
                 ok = False
             if not ok:
                 raise InvalidWeightsError(f"reward weight {name}={value!r} is not a finite number")
+            if float(value) < 0:  # a negative price would reward applying nitrogen or water for its own sake
+                raise InvalidWeightsError(f"reward weight {name}={value!r} is negative; weights are prices, >= 0")
 
     def reward(self, yield_kg_ha: float, n_kg_ha: float, irrigation_mm: float, leached_kg_ha: float) -> float:
         """The reward of one day; pass yield_kg_ha=0 on every day but harvest."""

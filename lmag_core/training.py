@@ -1,24 +1,25 @@
-"""Train a DQN agent on DSSAT, read top to bottom: config -> envs -> agent -> loop -> logs and checkpoints.
+"""Train a DQN agent on DSSAT, read top to bottom: run folder -> envs -> agent -> loop -> logs and checkpoints.
 
-``train(config, out)`` makes a run folder::
+``train(config, out)`` makes a run folder (layout in :mod:`lmag_core.runs`); ``train(resume=run_dir)``
+continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 
-    runs/<site>__<reward>__<agent>__<seed>__<time>/
-        config.json         the DQNConfig that made the run (loading rejects unknown keys)
-        episodes.jsonl      one line per finished training season (see EPISODE_FIELDS)
-        evaluations.jsonl   greedy evaluations (when config.eval_every > 0)
-        latest.json, best.json   pointers to checkpoint folders, each replaced atomically
-        checkpoints/ep000123/    agent/ (agent.json + safetensors), target.safetensors, optimizer.pt,
-                                 replay.safetensors, rng.safetensors, state.json (counters, RNG states)
+1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them;
+2. **store**: each environment's transition in the replay buffer (the terminal one ``terminal_repeats``
+   times), and the step in its :class:`~lmag_core.totals.SeasonTotals`;
+3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
+   ``target_network_frequency``;
+4. **log and evaluate**: a row per finished season in ``episodes.jsonl``; every ``eval_every`` seasons a
+   greedy evaluation in ``evaluations.jsonl``;
+5. **checkpoint**: 'best' when the score (greedy return, or the training return without evaluations) beats
+   the best so far; 'latest' (resumable: networks, optimiser, replay, RNG states) every
+   ``checkpoint_every`` seasons and at the end.
 
-Checkpoint folders are written under a temporary name and renamed; the pointer files are written to a
-temporary file and ``os.replace``d, so a kill at any moment leaves the previous checkpoint usable. Nothing
-is unpickled: weights and replay are safetensors, the optimiser state is read with
-``torch.load(weights_only=True)``, counters and NumPy RNG states are JSON.
-
-``train(resume=run_dir)`` continues from the latest checkpoint: the episode log is cut back to the episodes
-the checkpoint had seen, so every episode appears exactly once. Seasons in progress at the kill are
-replayed from a fresh reset (the environments are reseeded from the episode count), so a resumed run is
-a valid continuation but not bit-identical to an uninterrupted one.
+A checkpoint holds ``agent/`` (agent.json + safetensors), ``target.safetensors``, ``optimizer.pt`` (read with
+``torch.load(weights_only=True)``), ``replay.safetensors``, ``rng.safetensors`` and ``state.json`` (counters,
+NumPy RNG state): nothing is unpickled. On resume the logs are cut back to the episodes the checkpoint had
+seen, so every episode appears exactly once. Seasons in progress at the kill are replayed from a fresh reset
+(the environments are reseeded from the episode count), so a resumed run is a valid continuation but not
+bit-identical to an uninterrupted one.
 
 Vector environments: ``n_envs > 1`` runs ``gymnasium.vector.AsyncVectorEnv`` (one subprocess per env, so
 DSSAT runs use several cores); 1 runs a ``SyncVectorEnv`` in-process. Gymnasium 1.x autoresets on the
@@ -30,11 +31,9 @@ from __future__ import annotations
 import functools
 import json
 import math
-import os
-import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -42,64 +41,47 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from lmag_core import runs
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.replay import ReplayBuffer
-from lmag_core.rewards import PRESETS, as_weights
+from lmag_core.rewards import PRESETS
+from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
+from lmag_core.totals import SeasonTotals, info_at
 
-CONFIG_FILE = "config.json"
-EPISODE_LOG = "episodes.jsonl"
-EVAL_LOG = "evaluations.jsonl"
-CHECKPOINTS = "checkpoints"
-POINTERS = {"latest": "latest.json", "best": "best.json"}
-EPISODE_FIELDS = (
-    "episode", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "epsilon", "steps",
-    "dssat_runs", "wall_s", "elapsed_s", "global_step", "updates", "loss", "q", "env", "rewards",
-)
 RESEED_STRIDE = 7919  # environment seeds after a resume: seed + stride * episodes_done
+TRAINING_RETURN = "return"  # the name of the training reward's total in a season's tally
 
 
-# -- run folder -----------------------------------------------------------------------------------------
-def run_name(config: DQNConfig) -> str:
-    """``{site}__{reward}__{agent}__{seed}__{time}`` (CleanRL's convention)."""
-    agent = config.agent if config.agent == "mlp" else f"lm-{config.lm_mode}"
-    reward = config.reward.replace(",", "_")
-    return f"{config.site}__{reward}__{agent}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+@dataclass
+class EpisodeRow:
+    """One line of ``episodes.jsonl``: a finished training season."""
+
+    episode: int
+    ret: float  # the season's return under the training reward ('return' in the log)
+    n_kg_ha: float
+    irrigation_mm: float
+    yield_kg_ha: float | None  # None when the season was truncated before harvest
+    leaching_kg_ha: float
+    epsilon: float
+    steps: int
+    dssat_runs: int
+    wall_s: float
+    elapsed_s: float
+    global_step: int
+    updates: int
+    loss: float | None
+    q: float | None
+    env: int
+    rewards: dict  # the season's return under each preset RF1..RF5
+
+    def to_dict(self) -> dict:
+        row = asdict(self)
+        row["return"] = row.pop("ret")
+        return row
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def checkpoint_dir(run_dir: str | Path, which: str = "latest") -> Path:
-    """The checkpoint folder that ``latest.json`` or ``best.json`` points to (best falls back to latest)."""
-    run_dir = Path(run_dir)
-    for name in ((which, "latest") if which == "best" else (which,)):
-        pointer = run_dir / POINTERS[name]
-        if pointer.is_file():
-            return run_dir / CHECKPOINTS / json.loads(pointer.read_text())["checkpoint"]
-    raise FileNotFoundError(f"{run_dir} has no {which} checkpoint (no {POINTERS[which]}); is it a training run?")
-
-
-def read_log(path: str | Path) -> list[dict]:
-    """The complete lines of a JSONL log (a torn last line from a kill is skipped)."""
-    path = Path(path)
-    if not path.is_file():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
-
-
-def _cut_log(path: Path, episodes_done: int) -> None:
-    rows = [r for r in read_log(path) if r["episode"] < episodes_done]
-    _write_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
+EPISODE_FIELDS = tuple(EpisodeRow(0, 0, 0, 0, None, 0, 0, 0, 0, 0, 0, 0, 0, None, None, 0, {}).to_dict())
 
 
 # -- environments ---------------------------------------------------------------------------------------
@@ -144,46 +126,27 @@ def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = No
     from safetensors.torch import save_file
 
     folder = f"{name}-ep{state.episodes_done:06d}" if state is not None else name
-    root = run_dir / CHECKPOINTS
-    tmp = root / f".tmp-{folder}-{os.getpid()}"
-    final = root / folder
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    agent.save(tmp / "agent")
-    if dqn is not None:  # a full, resumable checkpoint
-        save_file({k: v.detach().contiguous() for k, v in dqn.target_network.state_dict().items()},
-                  tmp / "target.safetensors")
-        torch.save(dqn.optimizer.state_dict(), tmp / "optimizer.pt")
-        save_file(replay.state_dict(), tmp / "replay.safetensors")
-        save_file({"torch": torch.get_rng_state()}, tmp / "rng.safetensors")
-        counters = {k: v for k, v in state.__dict__.items() if k != "losses"}
-        counters["best_return"] = None if counters["best_return"] == -math.inf else counters["best_return"]
-        (tmp / "state.json").write_text(json.dumps(
-            {"counters": counters, "replay": replay.counters(), "exploration_rng": rng.bit_generator.state},
-            indent=2))
-    if final.exists():
-        shutil.rmtree(final)
-    os.rename(tmp, final)
-    _write_atomic(run_dir / POINTERS[name], json.dumps({"checkpoint": folder}) + "\n")
-    _remove_unreferenced(run_dir)
-    return final
-
-
-def _remove_unreferenced(run_dir: Path) -> None:
-    keep = set()
-    for pointer in POINTERS.values():
-        if (run_dir / pointer).is_file():
-            keep.add(json.loads((run_dir / pointer).read_text())["checkpoint"])
-    for child in (run_dir / CHECKPOINTS).iterdir():
-        if child.name not in keep and not child.name.startswith(".tmp-"):
-            shutil.rmtree(child, ignore_errors=True)
+    with runs.new_checkpoint(run_dir, name, folder) as tmp:
+        agent.save(tmp / runs.AGENT_DIR)
+        if dqn is not None:  # a full, resumable checkpoint
+            save_file({k: v.detach().contiguous() for k, v in dqn.target_network.state_dict().items()},
+                      tmp / "target.safetensors")
+            torch.save(dqn.optimizer.state_dict(), tmp / "optimizer.pt")
+            save_file(replay.state_dict(), tmp / "replay.safetensors")
+            save_file({"torch": torch.get_rng_state()}, tmp / "rng.safetensors")
+            counters = {k: v for k, v in asdict(state).items() if k != "losses"}
+            counters["best_return"] = None if counters["best_return"] == -math.inf else counters["best_return"]
+            (tmp / "state.json").write_text(json.dumps(
+                {"counters": counters, "replay": replay.counters(), "exploration_rng": rng.bit_generator.state},
+                indent=2))
+    return checkpoint_dir(run_dir, name)
 
 
 def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator) -> TrainState:
     """Restore networks, optimiser, replay and RNG states from a full checkpoint; returns the counters."""
     from safetensors.torch import load_file
 
-    saved = Agent.load(folder / "agent")
+    saved = Agent.load(folder / runs.AGENT_DIR)
     dqn.q_network.load_state_dict(saved.network.state_dict())
     dqn.target_network.load_state_dict(load_file(folder / "target.safetensors"))
     dqn.optimizer.load_state_dict(torch.load(folder / "optimizer.pt", weights_only=True))
@@ -200,21 +163,81 @@ def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random
     return state
 
 
+# -- the run folder -------------------------------------------------------------------------------------
+def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Path | None,
+             episodes: int | None) -> tuple[Path, DQNConfig]:
+    """The run folder and its config: a new folder for ``config``, or ``resume``'s own config."""
+    if resume is not None:
+        run_dir = Path(resume)
+        config = DQNConfig.from_json(run_dir / CONFIG_FILE)
+    else:
+        config = config or DQNConfig()
+        run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(
+            config.site, config.reward, config.agent_label, config.seed)
+        if runs.is_run_folder(run_dir):
+            raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
+    if episodes is not None:
+        config = config.replace(episodes=int(episodes))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config.to_json(run_dir / CONFIG_FILE)
+    (run_dir / runs.CHECKPOINTS).mkdir(exist_ok=True)
+    return run_dir, config
+
+
+# -- the steps of the loop ------------------------------------------------------------------------------
+def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
+                   n_actions: int) -> np.ndarray:
+    """collect: ε-greedy actions for all environments, from one batched Q-network forward."""
+    n = len(states)
+    explore = rng.random(n) < epsilon
+    random_actions = rng.integers(0, n_actions, size=n)
+    greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else random_actions
+    return np.where(explore, random_actions, greedy).astype(np.int64)
+
+
+def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
+    """update: the TD updates and target syncs due between ``steps_before`` and ``state.global_step``."""
+    def due(every: int) -> int:
+        return state.global_step // every - steps_before // every
+
+    if len(replay) >= config.min_transitions:
+        for _ in range(due(config.train_frequency)):
+            state.losses.append(dqn.update(replay.sample(config.batch_size)))
+            state.updates = dqn.updates
+    for _ in range(due(config.target_network_frequency)):
+        dqn.sync_target()
+
+
+def episode_row(state: TrainState, totals: SeasonTotals, env: int, epsilon: float, started_s: float,
+                elapsed_s: float) -> EpisodeRow:
+    """The log row of a season that just finished (the update stats since the previous row are consumed)."""
+    losses, state.losses = state.losses, []
+    mean = (lambda key: float(np.mean([u[key] for u in losses]))) if losses else (lambda key: None)
+    return EpisodeRow(
+        episode=state.episodes_done, ret=totals.returns[TRAINING_RETURN], n_kg_ha=totals.n_kg_ha,
+        irrigation_mm=totals.irrigation_mm,
+        yield_kg_ha=None if math.isnan(totals.yield_kg_ha) else totals.yield_kg_ha,
+        leaching_kg_ha=totals.leaching_kg_ha, epsilon=epsilon, steps=totals.steps, dssat_runs=totals.dssat_runs,
+        wall_s=time.time() - started_s, elapsed_s=elapsed_s, global_step=state.global_step, updates=state.updates,
+        loss=mean("loss"), q=mean("q"), env=env, rewards={k: totals.returns[k] for k in PRESETS},
+    )
+
+
+def greedy_evaluation(agent: Agent, config: DQNConfig, state: TrainState, run_dir: Path, elapsed_s: float) -> dict:
+    """evaluate: greedy return under the training reward (mean over eval_episodes), logged to evaluations.jsonl."""
+    from lmag_core.evaluation import evaluate
+
+    result = evaluate(agent, site=config.site, weather=config.weather, episodes=config.eval_episodes,
+                      seed=config.eval_seed, reward=config.reward, mode=config.env_mode,
+                      max_episode_steps=config.max_episode_steps)
+    means = result.summary.loc["mean"].to_dict()
+    row = {"episode": state.episodes_done - 1, "episodes_done": state.episodes_done, "elapsed_s": elapsed_s,
+           **{k: float(v) for k, v in means.items()}}
+    runs.append_log(run_dir, EVAL_LOG, row)
+    return row
+
+
 # -- the loop -------------------------------------------------------------------------------------------
-@dataclass
-class _Season:
-    """Running totals of one environment's current season."""
-
-    start_s: float
-    dssat_runs_start: int
-    ret: float = 0.0
-    rewards: dict = field(default_factory=lambda: dict.fromkeys(PRESETS, 0.0))
-    n_kg_ha: float = 0.0
-    irrigation_mm: float = 0.0
-    leaching_kg_ha: float = 0.0
-    steps: int = 0
-
-
 def train(config: DQNConfig | None = None, out: str | Path | None = None, *, resume: str | Path | None = None,
           episodes: int | None = None, progress: bool = True,
           callback: Callable[[str, dict], bool] | None = None) -> Path:
@@ -224,152 +247,98 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
     called with ``("episode", log row)`` after each season and ``("evaluation", row)`` after each greedy
     evaluation; returning True stops training (after a final 'latest' checkpoint).
     """
-    # -- 1. the run folder and its config ------------------------------------------------------------
-    if resume is not None:
-        run_dir = Path(resume)
-        config = DQNConfig.from_json(run_dir / CONFIG_FILE)
-    else:
-        config = config or DQNConfig()
-        run_dir = Path(out) if out is not None else Path("runs") / run_name(config)
-        if (run_dir / CONFIG_FILE).exists():
-            raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
-        run_dir.mkdir(parents=True, exist_ok=True)
-    if episodes is not None:
-        config = config.replace(episodes=int(episodes))
-    config.to_json(run_dir / CONFIG_FILE)
-    (run_dir / CHECKPOINTS).mkdir(exist_ok=True)
-    weights = as_weights(config.reward)
+    run_dir, config = open_run(config, out, resume, episodes)
 
-    # -- 2. seeding, environments, agent, learner, replay --------------------------------------------
+    # seeding, environments, agent, learner, replay
     torch.manual_seed(config.seed)
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
     rng = np.random.default_rng(config.seed)  # exploration
     envs = make_vector_env(config)
-    n_layers = envs.single_observation_space["sw"].shape[0]
-    agent = make_agent(config, n_layers)
+    agent = make_agent(config, envs.single_observation_space["sw"].shape[0])
     dqn = DQN(agent, config)
     replay = ReplayBuffer(config.buffer_size, agent.state_size, agent.state_dtype, seed=config.seed)
     state = TrainState()
-    if resume is not None and (run_dir / POINTERS["latest"]).is_file():
+    if resume is not None and runs.has_checkpoint(run_dir, "latest"):
         state = load_checkpoint(checkpoint_dir(run_dir, "latest"), dqn, replay, rng)
         state.sessions += 1
-    for log in (EPISODE_LOG, EVAL_LOG):  # drop episodes after the checkpoint (all of them without one)
-        _cut_log(run_dir / log, state.episodes_done)
-    episode_log = (run_dir / EPISODE_LOG).open("a")
-    session_start = time.time()
-    elapsed0 = state.elapsed_s
+    runs.cut_logs(run_dir, state.episodes_done)
+    session_start, elapsed0 = time.time(), state.elapsed_s
 
     def elapsed() -> float:
         return elapsed0 + time.time() - session_start
 
-    def checkpoint() -> None:
-        state.elapsed_s = elapsed()
-        save_checkpoint(run_dir, "latest", agent, dqn, replay, rng, state)
+    def new_season() -> tuple[SeasonTotals, float]:
+        return SeasonTotals(extra={TRAINING_RETURN: config.reward}), time.time()
 
     bar = tqdm(total=config.episodes, initial=state.episodes_done, disable=not progress, desc="episodes",
                dynamic_ncols=True)
-    obs, infos = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
+    obs, _ = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
     states = agent.preprocess_batch(split_batch(obs))
-    seasons = [_Season(time.time(), int(infos["dssat_runs"][i])) for i in range(config.n_envs)]
+    seasons = [new_season() for _ in range(config.n_envs)]
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
-
-    # -- 3. interact, store, learn --------------------------------------------------------------------
     try:
         while state.episodes_done < config.episodes:
+            # 1. collect
             epsilon = config.epsilon(state.episodes_done)
-            explore = rng.random(config.n_envs) < epsilon
-            random_actions = rng.integers(0, envs.single_action_space.n, size=config.n_envs)
-            greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else random_actions
-            actions = np.where(explore, random_actions, greedy).astype(np.int64)
+            actions = select_actions(agent, states, epsilon, rng, envs.single_action_space.n)
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
             next_states = agent.preprocess_batch(split_batch(next_obs))
 
+            # 2. store
             for i in range(config.n_envs):
                 if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
-                    seasons[i] = _Season(time.time(), int(infos["dssat_runs"][i]))
+                    seasons[i] = new_season()
                     continue
                 for _ in range(config.terminal_repeats if terminations[i] else 1):
                     replay.add(states[i], actions[i], rewards[i], next_states[i], bool(terminations[i]))
-                s = seasons[i]
-                s.ret += float(rewards[i])
-                for key in PRESETS:
-                    s.rewards[key] += float(infos["rewards"][key][i])
-                s.n_kg_ha += float(infos["n_kg_ha"][i])
-                s.irrigation_mm += float(infos["irrigation_mm"][i])
-                s.leaching_kg_ha += float(next_obs["tleachd"][i])
-                s.steps += 1
-            active = int((~resetting).sum())
-            before, state.global_step = state.global_step, state.global_step + active
+                seasons[i][0].add(info_at(infos, i), bool(terminations[i]))
+            steps_before = state.global_step
+            state.global_step += int((~resetting).sum())
 
-            # learn every train_frequency environment steps, sync the target every target_network_frequency
-            if len(replay) >= config.min_transitions:
-                for _ in range(state.global_step // config.train_frequency - before // config.train_frequency):
-                    state.losses.append(dqn.update(replay.sample(config.batch_size)))
-                    state.updates = dqn.updates
-            for _ in range(state.global_step // config.target_network_frequency
-                           - before // config.target_network_frequency):
-                dqn.sync_target()
+            # 3. update
+            learn(dqn, replay, config, state, steps_before)
 
-            # finished seasons: log, evaluate, checkpoint
-            done = (terminations | truncations) & ~resetting
-            for i in np.flatnonzero(done):
+            # 4-5. finished seasons: log, evaluate, checkpoint
+            for i in np.flatnonzero((terminations | truncations) & ~resetting):
                 if state.episodes_done >= config.episodes:
                     break
-                s = seasons[i]
-                yield_kg_ha = float(infos["grain_yield_kg_ha"][i]) if terminations[i] else None
-                row = {
-                    "episode": state.episodes_done, "return": s.ret, "n_kg_ha": s.n_kg_ha,
-                    "irrigation_mm": s.irrigation_mm,
-                    "yield_kg_ha": yield_kg_ha,
-                    "leaching_kg_ha": s.leaching_kg_ha, "epsilon": epsilon, "steps": s.steps,
-                    "dssat_runs": int(infos["dssat_runs"][i]) - s.dssat_runs_start,
-                    "wall_s": time.time() - s.start_s, "elapsed_s": elapsed(), "global_step": state.global_step,
-                    "updates": state.updates,
-                    "loss": float(np.mean([u["loss"] for u in state.losses])) if state.losses else None,
-                    "q": float(np.mean([u["q"] for u in state.losses])) if state.losses else None, "env": int(i), "rewards": s.rewards,
-                }
-                state.losses = []
+                totals, started_s = seasons[i]
+                row = episode_row(state, totals, int(i), epsilon, started_s, elapsed()).to_dict()
                 state.episodes_done += 1
-                episode_log.write(json.dumps(row) + "\n")
-                episode_log.flush()
+                runs.append_log(run_dir, EPISODE_LOG, row)
                 bar.update(1)
-                bar.set_postfix(ret=f"{s.ret:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
-                score = s.ret
-                stop = bool(callback and callback("episode", row))
-                if config.eval_every and state.episodes_done % config.eval_every == 0:
-                    evaluation = _greedy_evaluation(agent, config, weights, state, run_dir, elapsed())
-                    score = evaluation["return"]
-                    stop = bool(callback and callback("evaluation", evaluation)) or stop
-                if (config.eval_every == 0 or state.episodes_done % config.eval_every == 0) \
-                        and score > state.best_return:
-                    state.best_return = score
-                    save_checkpoint(run_dir, "best", agent, state=state)
-                if stop or state.episodes_done % config.checkpoint_every == 0 \
-                        or state.episodes_done == config.episodes:
-                    checkpoint()
-                if stop:
+                bar.set_postfix(ret=f"{row['return']:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
+                if _end_of_episode(row, agent, dqn, replay, rng, config, state, run_dir, elapsed, callback):
                     return run_dir
             resetting = terminations | truncations
             obs, states = next_obs, next_states
     finally:
         bar.close()
-        episode_log.close()
         envs.close()
     return run_dir
 
 
-def _greedy_evaluation(agent: Agent, config: DQNConfig, weights, state: TrainState, run_dir: Path,
-                       elapsed_s: float) -> dict:
-    """Greedy return under the training reward (mean over eval_episodes), logged to evaluations.jsonl."""
-    from lmag_core.evaluation import evaluate
+def _end_of_episode(row: dict, agent: Agent, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator,
+                    config: DQNConfig, state: TrainState, run_dir: Path, elapsed: Callable[[], float],
+                    callback: Callable[[str, dict], bool] | None) -> bool:
+    """evaluate and checkpoint after a logged season; True when the callback asked to stop."""
+    stop = bool(callback and callback("episode", row))
+    evaluating = config.eval_every == 0 or state.episodes_done % config.eval_every == 0
+    score = row["return"]  # without evaluations, 'best' tracks the training return
+    if config.eval_every and evaluating:
+        evaluation = greedy_evaluation(agent, config, state, run_dir, elapsed())
+        score = evaluation["return"]
+        stop = bool(callback and callback("evaluation", evaluation)) or stop
+    if evaluating and score > state.best_return:
+        state.best_return = score
+        save_checkpoint(run_dir, "best", agent, state=state)
+    if stop or state.episodes_done % config.checkpoint_every == 0 or state.episodes_done == config.episodes:
+        state.elapsed_s = elapsed()
+        save_checkpoint(run_dir, "latest", agent, dqn, replay, rng, state)
+    return stop
 
-    result = evaluate(agent, site=config.site, weather=config.weather, episodes=config.eval_episodes,
-                      seed=config.eval_seed, reward=weights, mode=config.env_mode,
-                      max_episode_steps=config.max_episode_steps)
-    means = result.summary.loc["mean"].to_dict()
-    row = {"episode": state.episodes_done - 1, "episodes_done": state.episodes_done, "elapsed_s": elapsed_s,
-           **{k: float(v) for k, v in means.items()}}
-    with (run_dir / EVAL_LOG).open("a") as f:
-        f.write(json.dumps(row) + "\n")
-    return row
+
+__all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "TrainState",
+           "checkpoint_dir", "episode_row", "greedy_evaluation", "learn", "load_checkpoint", "make_vector_env",
+           "open_run", "read_log", "save_checkpoint", "select_actions", "train"]

@@ -44,7 +44,11 @@ def test_config_json_round_trip_and_unknown_keys(tmp_path):
     back = DQNConfig.from_json(c.to_json(tmp_path / "config.json"))
     assert back == c and back.mlp_hidden_sizes == (64,) * 5
     data = json.loads((tmp_path / "config.json").read_text())
-    assert data["format_version"] == 1
+    assert data["format_version"] == 2 and data["lm"]["mode"] == "full"  # 2: LM settings nested in `lm`
+    data["format_version"] = 1
+    with pytest.raises(ValueError, match="format version 1 is not supported"):
+        DQNConfig.from_dict(data)
+    data["format_version"] = 2
     data["learning_rat"] = 1e-3
     with pytest.raises(ValueError, match="unknown DQNConfig keys: learning_rat"):
         DQNConfig.from_dict(data)
@@ -52,6 +56,13 @@ def test_config_json_round_trip_and_unknown_keys(tmp_path):
         DQNConfig(loss="l1")
     with pytest.raises(ValueError):
         DQNConfig(tau=0.0)
+    # every field is type-checked once, by name (the CLI, the API and the widgets share this check)
+    for field, value, message in [("double_dqn", "maybe", "double_dqn must be true or false"),
+                                  ("batch_size", "abc", "batch_size must be an integer"),
+                                  ("mlp_hidden_sizes", [0, 0], "mlp_hidden_sizes must be positive"),
+                                  ("lm", {"pooling": "max"}, "pooling must be one of")]:
+        with pytest.raises(ValueError, match=message):
+            c.replace(**{field: value})
 
 
 def test_replay_buffer_samples_and_round_trip():
@@ -79,15 +90,15 @@ def test_mlp_agent_scaling_interface_and_save_load(tmp_path, observations):
     i = agent.state_names.index("dap")
     assert states[-1, i] == pytest.approx(float(observations[-1]["dap"]) / 300)
     q = agent.q_values(observations[0])
-    assert q.shape == (25,) and agent.act(observations[0]) == int(np.argmax(q))
-    assert agent.action_format == "discrete"
+    assert q.shape == (25,) and agent.decide(observations[0]).action == int(np.argmax(q))
+    assert np.array_equal(agent.decide(observations[0]).q_values, q)
     loaded = Agent.load(agent.save(tmp_path / "agent"))
     assert isinstance(loaded, MLPAgent) and loaded.hidden_sizes == (32,) * 5
     assert np.allclose(loaded.q_values(observations[3]), agent.q_values(observations[3]))
 
 
 def test_lm_agent_reads_compact_text_and_saves(tmp_path, observations):
-    config = DQNConfig(agent="lm", lm_mode="frozen", seed=2)
+    config = DQNConfig(agent="lm", lm={"mode": "frozen"}, seed=2)
     agent = make_agent(config, 9)
     assert isinstance(agent, LMAgent)
     ids = agent.preprocess_batch(observations)

@@ -26,7 +26,7 @@ def run_season(env, policy=None, actions=None, seed=0):
     observations, total, steps = [obs], 0.0, 0
     while True:
         if policy is not None:
-            a = policy.act(obs)
+            a = policy.decide(obs).env_action()
         else:
             a = actions(env, obs)
         obs, r, term, trunc, info = env.step(a)
@@ -47,7 +47,7 @@ def assert_same_season(observations, season):
 
 def single_run(env, management):
     """One DSSAT run of the full schedule in a fresh process on the stock files (no trimming, no cache)."""
-    setup = env._setup
+    setup = env.simulator.setup
     with DSSATRunner(setup.inputs) as runner:
         return runner.run(write_filex(setup.experiment, setup.treatment, management, setup.controls), setup.controls.start)
 
@@ -240,6 +240,25 @@ def test_reward_and_terminal_step():
     env.close()
 
 
+def test_info_carries_the_days_leaching_and_the_reward_is_its_identity():
+    """info['leached_kg_ha'] is the day's obs['tleachd']; r = w1·Y − w2·N − w3·W − w4·L from info alone."""
+    env = DSSATMaizeEnv(site="florida", reward="RF5")
+    w = lmag_core.PRESETS["RF5"]
+    assert w.w4 > 0  # RF5 prices leaching: the identity checks L
+    obs, info = env.reset(seed=4)
+    assert info["leached_kg_ha"] == 0.0
+    term, leached_days = False, 0
+    while not term:  # 160 kg N + 24 mm weekly: leaching, few DSSAT runs
+        obs, r, term, _, info = env.step(24 if env.day % 7 == 0 else 0)
+        assert np.float32(info["leached_kg_ha"]) == obs["tleachd"]
+        y, n, irr, leached = (info[k] for k in ("grain_yield_kg_ha", "n_kg_ha", "irrigation_mm", "leached_kg_ha"))
+        assert r == pytest.approx(w.w1 * y - w.w2 * n - w.w3 * irr - w.w4 * leached)
+        assert info["rewards"]["RF5"] == r
+        leached_days += leached > 0
+    assert leached_days > 0 and info["grain_yield_kg_ha"] > 0  # the season leached and was harvested
+    env.close()
+
+
 def test_caps_stop_applying_amounts():
     env = DSSATMaizeEnv(site="florida", n_cap_kg_ha=100, irrigation_cap_mm=30)
     env.reset(seed=0)
@@ -268,7 +287,7 @@ def test_bad_input_raises_clear_errors():
     for bad in (25, -1, 2.5, "3", None):
         with pytest.raises(lmag_core.InvalidActionError, match="0..24"):
             env.step(bad)
-    folder = env._runner.folder
+    folder = env.simulator.runner.folder
     assert folder.exists()
     env.close()
     assert not folder.exists()  # close() removes the working folder
@@ -276,10 +295,9 @@ def test_bad_input_raises_clear_errors():
 
 def test_dssat_failure_carries_dssats_message():
     env = DSSATMaizeEnv(site="florida")
-    (env._runner.folder / "w" / "UFGA.CLI").unlink()  # break the run: no climate file for WGEN
-    env._setting = None
+    (env.simulator.runner.folder / "w" / "UFGA.CLI").unlink()  # break the run: no climate file for WGEN
     with pytest.raises(lmag_core.DSSATRunError, match="(?s)WARNING.OUT|stdout"):
-        env._run(Management(), None)
+        env.simulator.run(Management(), None)
     env.close()
 
 

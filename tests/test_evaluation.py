@@ -49,10 +49,13 @@ def test_generated_weather_varies_and_summarises():
 
 def test_observation_noise_perturbs_only_what_is_observed():
     env = ObservationNoise(DSSATMaizeEnv(site="florida"), TABLE6_NOISE["combined"], seed=0)
+    clean = DSSATMaizeEnv(site="florida")  # the same season without noise: what is true
     obs, _ = env.reset(seed=1)
+    true, _ = clean.reset(seed=1)
     for _ in range(3):
-        obs, *_ = env.step(5)
-    true = env.true_observation
+        obs, _, _, _, info = env.step(5)
+        true, _, _, _, clean_info = clean.step(5)
+    assert info == clean_info  # rewards, amounts and leaching come from the noise-free simulation
     assert np.all(np.abs(obs["sw"] - true["sw"]) <= 0.02 + 1e-6) and not np.allclose(obs["sw"], true["sw"])
     assert abs(obs["tmax"] - true["tmax"]) <= 2 + 1e-5 and obs["tmax"] != true["tmax"]
     assert abs(obs["srad"] / true["srad"] - 1) <= 0.02 + 1e-6

@@ -13,7 +13,6 @@ from lmag_core.agents import (
     LMQNetwork,
     LMQNetworkConfig,
     load_encoder,
-    make_online_and_target,
 )
 from lmag_core.agents.lm_models import Backbone, layer_mask, run_layer, run_layer_first_token
 from lmag_core.agents.lm_qnetwork import FeatureCache
@@ -162,7 +161,8 @@ def test_trainable_parameters_per_mode(minilm):
 
 @pytest.mark.parametrize("mode", ["full", "top-k"])
 def test_online_and_target_are_separate_until_synced(mode):
-    online, target = make_online_and_target(LMQNetworkConfig(mode=mode, top_k=1, seed=3))
+    online = LMQNetwork(LMQNetworkConfig(mode=mode, top_k=1, seed=3))
+    target = online.make_target()
     online_trainable = {id(p) for p in online.trainable_parameters()}
     target_trainable = {id(p) for p in target.trainable_parameters()}
     assert online_trainable and online_trainable.isdisjoint(target_trainable)
@@ -181,7 +181,8 @@ def test_online_and_target_are_separate_until_synced(mode):
 
 
 def test_top_k_target_shares_only_the_frozen_part():
-    online, target = make_online_and_target(LMQNetworkConfig(mode="top-k", top_k=1))
+    online = LMQNetwork(LMQNetworkConfig(mode="top-k", top_k=1))
+    target = online.make_target()
     assert target.embeddings is online.embeddings and target.lower is online.lower
     assert target.cache is online.cache
     assert target.upper is not online.upper and target.head is not online.head

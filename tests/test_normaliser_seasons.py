@@ -26,7 +26,7 @@ def season_observations(env: DSSATMaizeEnv, policy=None, rng=None, seed: int = 0
     observations = [obs]
     while True:
         if policy is not None:
-            action = policy.act(obs)
+            action = policy.decide(obs).env_action()
         else:
             n, w = rng.choice([0.0, 40.0, 80.0, 120.0, 160.0]), rng.choice([0.0, 6.0, 12.0, 18.0, 24.0])
             action = {"anfer": np.array([n], np.float32), "amir": np.array([w], np.float32)}

@@ -15,8 +15,9 @@ from safetensors.torch import load_file
 
 from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.dqn import DQN, DQNConfig
-from lmag_core.agents.policy import Agent, load_policy, make_agent
+from lmag_core.agents.policy import Agent, make_agent
 from lmag_core.agents.replay import ReplayBuffer
+from lmag_core.catalog import load_policy
 from lmag_core.training import (
     CONFIG_FILE,
     EPISODE_FIELDS,
@@ -131,7 +132,7 @@ def test_sigkill_mid_training_then_resume_logs_each_episode_once(tmp_path):
 def test_lm_agent_trains_checkpoints_and_resumes_in_each_mode(tmp_path, mode):
     """Each LM mode end to end on the real MiniLM and DSSAT: log, checkpoints, then resume one more season."""
     mode, _, pooling = mode.partition("+")
-    config = DQNConfig(site="florida", agent="lm", lm_mode=mode, lm_pooling=pooling or "flatten",
+    config = DQNConfig(site="florida", agent="lm", lm={"mode": mode, "pooling": pooling or "flatten"},
                        episodes=2, max_episode_steps=6,
                        buffer_size=100, batch_size=4, train_frequency=2, target_network_frequency=4,
                        checkpoint_every=1, seed=0)

@@ -11,16 +11,19 @@ The config is data: ``to_json``/``from_json`` round-trip it with a version stamp
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 
+from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
 from lmag_core.agents.replay import ReplaySamples
 from lmag_core.config import JSONConfig
+from lmag_core.env import MODES as ENV_MODES
+from lmag_core.errors import ConfigError
 
+AGENTS = ("lm", "mlp")
 LOSSES = ("mse", "huber")
-LM_MODES = ("full", "top-k", "frozen")
 
 # The traditional (MLP) agent's reference values, applied by DQNConfig.for_agent("mlp").
 MLP_OVERRIDES = {"agent": "mlp", "batch_size": 1024, "train_frequency": 4, "target_network_frequency": 120}
@@ -29,6 +32,8 @@ MLP_OVERRIDES = {"agent": "mlp", "batch_size": 1024, "train_frequency": 4, "targ
 @dataclass
 class DQNConfig(JSONConfig):
     """A training run: environment, agent and DQN hyperparameters (defaults: the paper's LM reference code)."""
+
+    format_version = 2  # 2: the LM settings nested in `lm`
 
     # environment
     site: str = "florida-1982"  # site name (lmag_core.sites): florida, florida-1982, zaragoza-1995
@@ -39,11 +44,7 @@ class DQNConfig(JSONConfig):
     # agent
     agent: str = "lm"  # 'lm' (language model reading compact text) or 'mlp' (the traditional agent)
     mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
-    lm_encoder: str = "all-MiniLM-L6-v2"  # LM encoder name or folder (lmag_core.agents.lm_models)
-    lm_mode: str = "full"  # 'full' fine-tuning (paper), 'top-k' layers, or 'frozen' encoder
-    lm_top_k: int = 1  # trainable top layers in 'top-k' mode
-    lm_pooling: str = "flatten"  # 'flatten' (paper), 'cls' or 'mean'
-    lm_hidden_sizes: tuple[int, ...] = (512, 256)  # LM head layers (paper: 512, 256)
+    lm: LMQNetworkConfig = field(default_factory=LMQNetworkConfig)  # the LM Q-network (seq_len, seed: set per run)
     # run
     episodes: int = 300  # training seasons
     seed: int = 0  # seeds networks, exploration, replay sampling and the environments
@@ -75,13 +76,15 @@ class DQNConfig(JSONConfig):
 
     def __post_init__(self) -> None:
         self.mlp_hidden_sizes = tuple(int(h) for h in self.mlp_hidden_sizes)
-        self.lm_hidden_sizes = tuple(int(h) for h in self.lm_hidden_sizes)
-        if self.agent not in ("lm", "mlp"):
-            raise ValueError(f"agent must be 'lm' or 'mlp', not {self.agent!r}")
-        if self.lm_mode not in LM_MODES:
-            raise ValueError(f"lm_mode must be one of {LM_MODES}, not {self.lm_mode!r}")
-        if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, not {self.loss!r}")
+        if isinstance(self.lm, dict):
+            self.lm = LMQNetworkConfig.from_dict(self.lm)
+        for name, choices in (("agent", AGENTS), ("loss", LOSSES), ("env_mode", ENV_MODES)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"{name} must be one of {', '.join(choices)}, not {getattr(self, name)!r}")
+        if not self.mlp_hidden_sizes or min(self.mlp_hidden_sizes) < 1:
+            raise ConfigError(f"mlp_hidden_sizes must be positive integers, got {self.mlp_hidden_sizes}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ConfigError(f"max_episode_steps must be a positive integer or None, got {self.max_episode_steps}")
         for name in (
             "episodes",
             "n_envs",
@@ -94,21 +97,26 @@ class DQNConfig(JSONConfig):
             "eval_episodes",
         ):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+                raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
+            raise ConfigError(f"tau must lie in (0, 1], got {self.tau}")
         if not 0.0 <= self.epsilon_min <= self.epsilon_start <= 1.0:
-            raise ValueError("need 0 <= epsilon_min <= epsilon_start <= 1")
+            raise ConfigError("need 0 <= epsilon_min <= epsilon_start <= 1")
         if not 0.0 < self.epsilon_decay <= 1.0:
-            raise ValueError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
+            raise ConfigError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
         if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+            raise ConfigError(f"gamma must lie in [0, 1], got {self.gamma}")
 
     @classmethod
     def for_agent(cls, agent: str, **overrides) -> DQNConfig:
-        """The reference values of ``agent`` ('lm' or 'mlp'), then ``overrides``."""
+        """The reference values of ``agent`` ('lm' or 'mlp'), then ``overrides`` (``lm`` may be a dict of changes)."""
         base = dict(MLP_OVERRIDES) if agent == "mlp" else {"agent": agent}
-        return cls(**{**base, **overrides})
+        return cls().replace(**{**base, **overrides})
+
+    @property
+    def agent_label(self) -> str:
+        """'mlp' or 'lm-<mode>', as in run names and tables."""
+        return self.agent if self.agent == "mlp" else f"lm-{self.lm.mode}"
 
     @property
     def min_transitions(self) -> int:
@@ -117,9 +125,6 @@ class DQNConfig(JSONConfig):
     def epsilon(self, episodes_done: int) -> float:
         """ε of the episode that starts after ``episodes_done`` finished ones."""
         return max(self.epsilon_min, self.epsilon_start * self.epsilon_decay**episodes_done)
-
-    def replace(self, **changes) -> DQNConfig:
-        return replace(self, **changes)
 
 
 

@@ -29,7 +29,7 @@ RANDOM_DISTILBERT = "random-distilbert"
 MINILM_ALIASES = (MINILM, "sentence-transformers/all-MiniLM-L6-v2")
 
 
-def _drop_pooler(model: nn.Module) -> nn.Module:
+def drop_pooler(model: nn.Module) -> nn.Module:
     """Remove BERT's pooler: the Q-network never uses it, so every remaining parameter is trained or frozen."""
     if getattr(model, "pooler", None) is not None:
         model.pooler = None
@@ -45,7 +45,7 @@ def load_encoder(name_or_path: str = MINILM, *, seed: int = 0) -> nn.Module:
     from transformers import AutoModel, DistilBertConfig, DistilBertModel
 
     if name_or_path in MINILM_ALIASES:
-        return _drop_pooler(AutoModel.from_pretrained(str(bundled_model_dir()), local_files_only=True))
+        return drop_pooler(AutoModel.from_pretrained(str(bundled_model_dir()), local_files_only=True))
     if name_or_path == RANDOM_DISTILBERT:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -63,11 +63,11 @@ def load_encoder(name_or_path: str = MINILM, *, seed: int = 0) -> nn.Module:
             f"AutoModel.from_pretrained('{name_or_path}')\", "
             f"or pass a local folder made with save_pretrained; '{MINILM}' (bundled) works offline."
         ) from exc
-    return _drop_pooler(model)
+    return drop_pooler(model)
 
 
 class Backbone:
-    """Uniform access to an encoder's parts: ``embeddings``, ``layers``, ``mask`` and sizes.
+    """Uniform access to an encoder's parts: ``embeddings``, ``layers``, ``config`` and sizes.
 
     Each layer is called as ``layer(hidden, mask)`` and returns the next hidden states (a tensor in
     transformers 5.x for both BERT and DistilBERT; a tuple from older versions is unpacked).
@@ -86,10 +86,6 @@ class Backbone:
         self.hidden_size = int(getattr(config, "hidden_size", None) or config.dim)
         self.n_layers = len(self.layers)
         self.vocab_size = int(config.vocab_size)
-
-    def mask(self, hidden: torch.Tensor, attention_mask: torch.Tensor | None) -> torch.Tensor | None:
-        """The attention mask in the form the layers expect (None when nothing is padded)."""
-        return layer_mask(self.config, hidden, attention_mask)
 
 
 def layer_mask(config, hidden: torch.Tensor, attention_mask: torch.Tensor | None) -> torch.Tensor | None:

@@ -1,6 +1,7 @@
 """A DQN Q-function whose body is a pretrained language model reading the state as text.
 
-``LMQNetwork`` = encoder (e.g. all-MiniLM-L6-v2, DistilBERT) + head ``pooled -> 512 -> 256 -> 25`` (ReLU).
+``LMQNetwork`` = encoder (e.g. all-MiniLM-L6-v2, DistilBERT) + head ``pooled -> 512 -> 256 -> 25`` (ReLU,
+built by ``mlp_layers`` like the MLP agent's network).
 Pooling: ``flatten`` (the paper: all 27 token vectors concatenated, head input 27 * hidden), ``cls`` (the
 [CLS] vector) or ``mean`` (masked mean, for variable-length descriptive text).
 
@@ -19,11 +20,11 @@ In ``top-k`` and ``frozen`` mode the frozen part runs in eval mode (no dropout) 
 forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
 features instead of token ids.
 
-``make_online_and_target`` builds the online and target networks of DQN. They never share a trainable
-parameter. In ``top-k``/``frozen`` mode they *do* share the frozen part (embeddings, lower layers) and its
-feature cache, to halve memory: those parameters never change, so sharing cannot move the TD target; the
-target's trainable layers and head are separate copies, changed only by ``target.load_state_dict(
-online.state_dict())``.
+DQN's online and target networks are ``net = LMQNetwork(config)`` and ``target = net.make_target()``. They
+never share a trainable parameter. In ``top-k``/``frozen`` mode they *do* share the frozen part (embeddings,
+lower layers) and its feature cache, to halve memory: those parameters never change, so sharing cannot move
+the TD target; the target's trainable layers and head are separate copies, changed only by
+``target.load_state_dict(net.state_dict())``.
 
 A checkpoint (``save_pretrained``) is a folder with ``config.json`` (this module's config, version-stamped;
 loading rejects unknown keys), ``backbone/config.json`` (the encoder's Hugging Face config, so loading needs
@@ -46,13 +47,16 @@ from torch import nn
 from lmag_core.agents.lm_models import (
     MINILM,
     Backbone,
+    drop_pooler,
     layer_mask,
     load_encoder,
     run_layer,
     run_layer_first_token,
 )
+from lmag_core.agents.mlp import mlp_layers
 from lmag_core.config import JSONConfig
 
+# The one list of each choice of LMQNetworkConfig (mode, pooling); the training config and CLI import them.
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean")
 CONFIG_FILE = "config.json"
@@ -62,18 +66,23 @@ BACKBONE_DIR = "backbone"
 
 @dataclass
 class LMQNetworkConfig(JSONConfig):
-    """Hyperparameters of an LM Q-network; defaults are the paper's architecture on the offline MiniLM."""
+    """Settings of an LM Q-network; defaults are the paper's architecture on the offline MiniLM.
+
+    The one LM settings dataclass: passed to ``LMQNetwork`` directly, and nested in the training config
+    (``DQNConfig.lm``), where the agent sets ``seq_len`` from the site's soil layers and ``seed`` from the
+    run's seed.
+    """
 
     encoder: str = MINILM  # encoder name or local folder, resolved by load_encoder
-    mode: str = "full"  # 'full' fine-tuning, 'top-k' (only top_k layers + head train) or 'frozen' (head only)
+    mode: str = "full"  # MODES: 'full' fine-tuning, 'top-k' (top_k layers + head train), 'frozen' (head only)
     top_k: int = 1  # trainable top layers in 'top-k' mode
-    pooling: str = "flatten"  # 'flatten' (paper: all token vectors concatenated), 'cls' or 'mean'
+    pooling: str = "flatten"  # POOLINGS: 'flatten' (paper: all token vectors concatenated), 'cls' or 'mean'
     seq_len: int = 27  # token count the flatten head expects ([CLS] + 25 values + [SEP] for Florida)
     hidden_sizes: tuple[int, ...] = (512, 256)  # head layers after pooling (paper: 512, 256)
     n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
     seed: int = 0  # seeds the head (and the random-distilbert encoder)
     backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
-    cache_size: int = 10_000  # cache entries; MiniLM, 27 tokens: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
+    cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -103,10 +112,6 @@ class FeatureCache:
 
     def __len__(self) -> int:
         return sum(len(s.slots) for s in self._stores.values())
-
-    def clear(self) -> None:
-        self._stores.clear()
-        self.hits = self.misses = 0
 
     def get(
         self, ids: np.ndarray, mask: np.ndarray, compute: Callable[[np.ndarray], torch.Tensor]
@@ -191,12 +196,10 @@ class LMQNetwork(nn.Module):
         n = backbone.n_layers
         if config.mode == "top-k" and not 1 <= config.top_k <= n:
             raise ValueError(f"top_k must lie in 1..{n} for this {n}-layer encoder, got {config.top_k}")
-        self.n_trainable_layers = {"full": n, "top-k": config.top_k, "frozen": 0}[config.mode]
+        n_frozen = {"full": 0, "top-k": n - config.top_k, "frozen": n}[config.mode]
         self.embeddings = backbone.embeddings
-        self.lower = nn.ModuleList(
-            backbone.layers[: n - self.n_trainable_layers]
-        )  # frozen unless mode='full'
-        self.upper = nn.ModuleList(backbone.layers[n - self.n_trainable_layers :])  # always trained
+        self.lower = nn.ModuleList(backbone.layers[:n_frozen])  # frozen unless mode='full'
+        self.upper = nn.ModuleList(backbone.layers[n_frozen:])  # always trained
         if not config.backbone_dropout:
             for module in (*self.embeddings.modules(), *self.lower.modules(), *self.upper.modules()):
                 if isinstance(module, nn.Dropout):
@@ -205,15 +208,7 @@ class LMQNetwork(nn.Module):
             self.embeddings.requires_grad_(False)
             self.lower.requires_grad_(False)
         pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
-            layers: list[nn.Module] = []
-            width = pooled
-            for size in config.hidden_sizes:
-                layers += [nn.Linear(width, size), nn.ReLU()]
-                width = size
-            layers.append(nn.Linear(width, config.n_actions))
-            self.head = nn.Sequential(*layers)
+        self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed)  # "head.*" keys
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
         self.train()
 
@@ -236,21 +231,11 @@ class LMQNetwork(nn.Module):
     # inputs ---------------------------------------------------------------------------------------------
     def _inputs(self, input_ids, attention_mask) -> tuple[torch.Tensor, torch.Tensor]:
         device = self.head[0].weight.device
-        ids = torch.as_tensor(
-            np.asarray(input_ids) if not torch.is_tensor(input_ids) else input_ids,
-            dtype=torch.long,
-            device=device,
-        )
+        ids = _long_tensor(input_ids, device)
         if ids.dim() == 1:
             ids = ids[None]
-        if attention_mask is None:
-            mask = torch.ones_like(ids)
-        else:
-            mask = torch.as_tensor(
-                np.asarray(attention_mask) if not torch.is_tensor(attention_mask) else attention_mask,
-                dtype=torch.long,
-                device=device,
-            ).reshape(ids.shape)
+        mask = torch.ones_like(ids) if attention_mask is None else _long_tensor(attention_mask, device)
+        mask = mask.reshape(ids.shape)
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.vocab_size):
             raise ValueError(f"token ids must lie in 0..{self.vocab_size - 1} for this encoder")
         return ids, mask
@@ -309,13 +294,16 @@ class LMQNetwork(nn.Module):
                 hidden = run_layer(last, hidden, attention)
         return self.head(self._pool(hidden, mask))
 
+    def _check_flatten_length(self, length: int) -> None:
+        if length != self.config.seq_len:
+            raise ValueError(
+                f"flatten pooling needs exactly {self.config.seq_len} tokens, got {length}; "
+                "use the compact encoder or pooling='cls'/'mean' for variable-length text"
+            )
+
     def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if self.config.pooling == "flatten":
-            if hidden.shape[1] != self.config.seq_len:
-                raise ValueError(
-                    f"flatten pooling needs exactly {self.config.seq_len} tokens, got {hidden.shape[1]}; "
-                    "use the compact encoder or pooling='cls'/'mean' for variable-length text"
-                )
+            self._check_flatten_length(hidden.shape[1])
             return hidden.reshape(hidden.shape[0], -1)
         if self.config.pooling == "cls":
             return hidden[:, 0]
@@ -325,11 +313,8 @@ class LMQNetwork(nn.Module):
     def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
         """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
         ids, mask = self._inputs(input_ids, attention_mask)
-        if self.config.pooling == "flatten" and ids.shape[1] != self.config.seq_len:  # fail before any work
-            raise ValueError(
-                f"flatten pooling needs exactly {self.config.seq_len} tokens, got {ids.shape[1]}; "
-                "use the compact encoder or pooling='cls'/'mean' for variable-length text"
-            )
+        if self.config.pooling == "flatten":  # fail before any encoder work
+            self._check_flatten_length(ids.shape[1])
         if self.config.mode == "frozen":  # nothing trains before the head: cache its pooled input
             return self.head(self._cached(ids, mask, use_cache, self._frozen_head_input))
         return self.q_from_features(self.features(ids, mask, use_cache=use_cache), mask)
@@ -370,23 +355,16 @@ class LMQNetwork(nn.Module):
         from safetensors.torch import load_file
         from transformers import AutoConfig, AutoModel
 
-        from lmag_core.agents.lm_models import _drop_pooler
-
         directory = Path(directory)
         config = LMQNetworkConfig.from_dict(json.loads((directory / CONFIG_FILE).read_text()))
         encoder_config = AutoConfig.from_pretrained(directory / BACKBONE_DIR, local_files_only=True)
-        model = _drop_pooler(AutoModel.from_config(encoder_config))
+        model = drop_pooler(AutoModel.from_config(encoder_config))
         net = cls(config, encoder_model=model)
         net.load_state_dict(load_file(directory / WEIGHTS_FILE), strict=True)
         return net
 
 
-def make_online_and_target(
-    config: LMQNetworkConfig | None = None, encoder_model: nn.Module | None = None
-) -> tuple[LMQNetwork, LMQNetwork]:
-    """Online and target Q-networks for DQN: equal weights, no shared trainable parameter.
-
-    Sync the target with ``target.load_state_dict(online.state_dict())``.
-    """
-    online = LMQNetwork(config, encoder_model)
-    return online, online.make_target()
+def _long_tensor(values, device: torch.device) -> torch.Tensor:
+    """An int64 tensor on ``device`` from a tensor, array or nested list."""
+    values = values if torch.is_tensor(values) else np.asarray(values)
+    return torch.as_tensor(values, dtype=torch.long, device=device)

@@ -3,6 +3,8 @@
 Inputs are the flattened state (``lmag_core.variables.flat_names``: 25 values for Florida's 9 soil layers,
 23 for Zaragoza's 7) mapped affinely with each variable's schema range: ``(x - low) / (high - low)``, so a
 value inside its range lies in [0, 1]. Nothing is clipped (a value beyond its range stays informative).
+
+``mlp_layers`` builds the seeded ReLU stack of this network and also the head of ``LMQNetwork``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,22 @@ class StateScaler:
         return ((flatten(obs, self.names, self.n_layers) - self.low) / self.span).astype(np.float32)
 
 
+def mlp_layers(n_inputs: int, hidden_sizes: Sequence[int], n_outputs: int, seed: int) -> nn.Sequential:
+    """``n_inputs -> hidden_sizes (ReLU) -> n_outputs`` Linear layers initialised from ``seed``.
+
+    The global RNG is left as it was (``fork_rng``), so building a network does not shift other draws.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        layers: list[nn.Module] = []
+        width = int(n_inputs)
+        for size in hidden_sizes:
+            layers += [nn.Linear(width, int(size)), nn.ReLU()]
+            width = int(size)
+        layers.append(nn.Linear(width, int(n_outputs)))
+    return nn.Sequential(*layers)
+
+
 class MLPQNetwork(nn.Module):
     """Q(s, ·): ``n_inputs -> hidden_sizes (ReLU) -> n_actions``; the paper uses three layers of 256."""
 
@@ -40,30 +58,7 @@ class MLPQNetwork(nn.Module):
         self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0
     ) -> None:
         super().__init__()
-        self.n_inputs, self.hidden_sizes, self.n_actions = (
-            int(n_inputs),
-            tuple(int(h) for h in hidden_sizes),
-            n_actions,
-        )
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            layers: list[nn.Module] = []
-            width = self.n_inputs
-            for size in self.hidden_sizes:
-                layers += [nn.Linear(width, size), nn.ReLU()]
-                width = size
-            layers.append(nn.Linear(width, n_actions))
-            self.net = nn.Sequential(*layers)
+        self.net = mlp_layers(n_inputs, hidden_sizes, n_actions, seed)  # "net.*" keys in saved checkpoints
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
-
-
-def make_online_and_target(
-    n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0
-) -> tuple[MLPQNetwork, MLPQNetwork]:
-    """Two separate MLP Q-networks with equal weights (sync later with ``load_state_dict``)."""
-    online = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)
-    target = MLPQNetwork(n_inputs, hidden_sizes, n_actions, seed)
-    target.load_state_dict(online.state_dict())
-    return online, target

@@ -1,17 +1,16 @@
-"""Agents behind one interface, and loading any policy (agent folder, run folder or baseline name).
+"""Q-network agents (MLP and language model); each is a :class:`~lmag_core.policy.Policy`.
 
-Every agent has ``action_format = "discrete"`` and:
+Every agent has:
 
-* ``act(obs) -> int``: the greedy action of one observation dict;
+* ``decide(obs) -> Decision``: the greedy amounts of one observation dict, with the 25 Q-values;
 * ``q_values(obs) -> np.ndarray``: the 25 Q-values;
-* ``reset()``: called at the start of a season (agents are stateless; kept for the baselines' interface);
+* ``reset()``: called at the start of a season (agents keep no state within a season);
 * ``save(directory)`` / ``Agent.load(directory)``: ``agent.json`` plus safetensors weights, no pickles.
 
 For training, an agent also turns observations into fixed-size states (``preprocess``: scaled floats for
 ``mlp``, compact-text token ids for ``lm``), evaluates a network on a batch of states (``q_of``) and builds
 its target network (``make_target``, a separate instance; see ``lmag_core.agents.lm_qnetwork`` for what an LM
-target shares). The baselines' :class:`~lmag_core.baselines.RulePolicy` fits ``act``/``reset`` too (with
-``action_format = "amounts"``), so evaluation treats all of them alike.
+target shares). Folders are loaded by name through :func:`lmag_core.catalog.load_policy`.
 """
 
 from __future__ import annotations
@@ -25,10 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from lmag_core.actions import decode
 from lmag_core.agents.mlp import MLPQNetwork, StateScaler
+from lmag_core.policy import Decision
+from lmag_core.runs import AGENT_FILE
 from lmag_core.variables import STATE_VARIABLES, flat_names
 
-AGENT_FILE = "agent.json"
 MLP_WEIGHTS = "model.safetensors"
 LM_DIR = "lm"
 AGENT_FORMAT_VERSION = 1
@@ -45,12 +46,12 @@ class Agent(ABC):
     """A Q-network agent; see the module docstring for the interface."""
 
     kind: str
-    action_format = "discrete"
     state_dtype: np.dtype
     network: nn.Module
 
     def __init__(self, n_layers: int) -> None:
         self.n_layers = int(n_layers)
+        self.name = type(self).__name__
         self.state_names = flat_names(self.n_layers, STATE_VARIABLES)
 
     # states and Q-values ----------------------------------------------------------------------------
@@ -88,8 +89,11 @@ class Agent(ABC):
     def q_values(self, obs: dict) -> np.ndarray:
         return self.q_values_batch(self.preprocess_batch([obs]))[0]
 
-    def act(self, obs: dict) -> int:
-        return int(np.argmax(self.q_values(obs)))
+    def decide(self, obs: dict) -> Decision:
+        """The greedy action's amounts, with the Q-values they came from."""
+        q = self.q_values(obs)
+        n, w = decode(int(np.argmax(q)))
+        return Decision(n, w, self.name, q)
 
     def reset(self) -> None:
         """Agents keep no state within a season."""
@@ -231,36 +235,5 @@ def make_agent(config, n_layers: int) -> Agent:
     """The agent a :class:`~lmag_core.agents.dqn.DQNConfig` describes, for a site with ``n_layers`` soil layers."""
     if config.agent == "mlp":
         return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed)
-    from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
-
-    lm_config = LMQNetworkConfig(
-        encoder=config.lm_encoder,
-        mode=config.lm_mode,
-        top_k=config.lm_top_k,
-        pooling=config.lm_pooling,
-        seq_len=len(flat_names(n_layers)) + 2,
-        hidden_sizes=config.lm_hidden_sizes,
-        seed=config.seed,
-    )
-    return LMAgent(n_layers, lm_config)
-
-
-def load_policy(spec: str | Path, which: str = "best"):
-    """A policy from a baseline name, an agent folder (``agent.json``) or a training run folder.
-
-    For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent.
-    """
-    from lmag_core.baselines import BASELINES, make_baseline
-
-    if isinstance(spec, str) and spec in BASELINES:
-        return make_baseline(spec)
-    path = Path(spec)
-    if (path / AGENT_FILE).is_file():
-        return Agent.load(path)
-    if path.is_dir():
-        from lmag_core.training import checkpoint_dir
-
-        return Agent.load(checkpoint_dir(path, which) / "agent")
-    raise FileNotFoundError(
-        f"{spec!r} is neither a baseline ({', '.join(BASELINES)}) nor an agent or run folder"
-    )
+    lm = config.lm.replace(seq_len=len(flat_names(n_layers)) + 2, seed=config.seed)
+    return LMAgent(n_layers, lm)

@@ -2,12 +2,11 @@
 
 from lmag_core.text.encoders import ENCODERS, CompactEncoder, DescriptiveEncoder, Encoder, make_encoder
 from lmag_core.text.normaliser import ClipReport, Normaliser, clip_report, flatten
-from lmag_core.text.tokens import CLS_ID, PAD_ID, SEP_ID, IntegerTokenTable, bundled_model_dir, load_tokenizer
+from lmag_core.text.tokens import CLS_ID, SEP_ID, IntegerTokenTable, bundled_model_dir, load_tokenizer
 
 __all__ = [
     "CLS_ID",
     "ENCODERS",
-    "PAD_ID",
     "SEP_ID",
     "ClipReport",
     "CompactEncoder",

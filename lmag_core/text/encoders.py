@@ -117,10 +117,6 @@ class CompactEncoder(Encoder):
         ids = self.table.ids(self.normaliser.normalise_batch(observations))
         return ids, np.ones_like(ids)
 
-    def ids_from_integers(self, integers: np.ndarray) -> np.ndarray:
-        """Ids of already-normalised integers shaped (..., n)."""
-        return self.table.ids(integers)
-
 
 class DescriptiveEncoder(Encoder):
     """One sentence per value: label, number and (physical numbers only) unit."""

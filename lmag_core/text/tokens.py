@@ -18,7 +18,6 @@ from lmag_core.variables import NORMALISED_MAX
 
 CLS_ID = 101  # [CLS] in the uncased BERT vocabulary
 SEP_ID = 102  # [SEP]
-PAD_ID = 0  # [PAD]
 
 
 def bundled_model_dir() -> Path:

@@ -1,0 +1,48 @@
+"""Every policy a name or a folder can refer to: baselines, ``"manual"``, agent folders and run folders.
+
+``load_policy`` is what the ``lmag`` command, evaluation, the season stepper and the lab call to turn what a
+user typed into a :class:`~lmag_core.policy.Policy`. Torch is imported only when a folder holds an agent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from . import runs
+from .baselines import BASELINES, make_baseline
+from .policy import MANUAL, ManualPolicy, Policy
+
+
+def policy_names() -> list[str]:
+    """The names ``load_policy`` accepts besides folders."""
+    return [*BASELINES, MANUAL]
+
+
+def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Policy:
+    """A policy from a baseline name, ``"manual"``, an agent folder, a training run folder, or a policy object.
+
+    For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent.
+    """
+    if isinstance(spec, Policy):
+        return spec
+    if isinstance(spec, str) and spec == MANUAL:
+        return ManualPolicy()
+    if isinstance(spec, str) and spec in BASELINES:
+        return make_baseline(spec)
+    if isinstance(spec, str | os.PathLike):
+        path = Path(spec)
+        folder = path if runs.is_agent_folder(path) else runs.agent_folder(path, which) if path.is_dir() else None
+        if folder is None:
+            raise FileNotFoundError(
+                f"unknown policy {os.fspath(spec)!r}: not a baseline ({', '.join(BASELINES)}), {MANUAL!r}, "
+                "or an agent or run folder"
+            )
+        from .agents.policy import Agent
+
+        agent = Agent.load(folder)
+        agent.name = name or path.resolve().name
+        return agent
+    raise TypeError(f"cannot use {type(spec).__name__} as a policy: give a baseline name, {MANUAL!r}, "
+                    "a run or agent folder, or an object with reset() and decide(obs)")
