@@ -2,6 +2,7 @@
 
 Examples::
 
+    lmag train --site florida-1982 --reward RF1 --agent mlp --recipe lab --n-envs 2 --out runs/mlp
     lmag train --site florida-1982 --reward RF1 --agent lm --mode top-k --episodes 300 --out runs/x
     lmag train --resume runs/x
     lmag evaluate --policy runs/x --site florida-1982 --episodes 10
@@ -49,6 +50,7 @@ def _check_reward(reward: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     from lmag_core.agents.dqn import AGENTS, ENV_MODES, DQNConfig
     from lmag_core.agents.lm_qnetwork import MODES
+    from lmag_core.agents.recipes import RECIPES
     from lmag_core.evaluation import DISTRIBUTIONS
     from lmag_core.runs import POINTERS
 
@@ -71,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--env-mode", default=defaults.env_mode, choices=ENV_MODES,
                    help="what the agent controls (default %(default)s)")
     t.add_argument("--agent", default=defaults.agent, choices=AGENTS, help="Q-network (default %(default)s)")
+    t.add_argument("--recipe", default=defaults.recipe, choices=list(RECIPES),
+                   help="hyperparameters: 'paper' (the paper's reference code) or 'lab' (learns in lab time; "
+                        "docs/training.md) (default %(default)s)")
     t.add_argument("--mode", default=None, choices=MODES, help=f"LM training mode (default {defaults.lm.mode})")
     t.add_argument("--top-k", type=int, default=None, help="trainable top layers in top-k mode")
     t.add_argument("--encoder", default=None, help=f"LM encoder name or folder (default {defaults.lm.encoder})")
@@ -129,7 +134,7 @@ def _train(args) -> int:
         except ConfigError as err:
             raise _UsageError(str(err)) from None
     else:
-        values = DQNConfig.for_agent(args.agent).to_dict()  # the agent's reference hyperparameters
+        values = DQNConfig.for_agent(args.agent, args.recipe).to_dict()  # the recipe's values for the agent
         values.update({"site": args.site, "env_mode": args.env_mode})
         values["reward"] = _check_reward(args.weights if args.weights else args.reward)
     optional = {"weather": args.weather, "episodes": args.episodes, "seed": args.seed, "n_envs": args.n_envs,

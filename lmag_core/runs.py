@@ -37,9 +37,10 @@ AGENT_FILE = "agent.json"  # marks an agent folder
 TMP_PREFIX = ".tmp-"
 
 
-def run_name(site: str, reward: str, agent: str, seed: int) -> str:
-    """``{site}__{reward}__{agent}__{seed}__{time}`` (CleanRL's convention)."""
-    return f"{site}__{reward.replace(',', '_')}__{agent}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+def run_name(config) -> str:
+    """``{site}__{reward}__{agent}__{seed}__{time}`` (CleanRL's convention) of a training config."""
+    reward = config.reward.replace(",", "_")
+    return f"{config.site}__{reward}__{config.agent_label}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 def write_atomic(path: str | Path, text: str) -> None:

@@ -4,8 +4,8 @@
 continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 
 1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them;
-2. **store**: each environment's transition in the replay buffer (the terminal one ``terminal_repeats``
-   times), and the step in its :class:`~lmag_core.totals.SeasonTotals`;
+2. **store**: each environment's (n-step) transition in the replay buffer (those ending at harvest
+   ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`;
 3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
    ``target_network_frequency``;
 4. **log and evaluate**: a row per finished season in ``episodes.jsonl``; every ``eval_every`` seasons a
@@ -42,9 +42,10 @@ import torch
 from tqdm.auto import tqdm
 
 from lmag_core import runs
+from lmag_core.actions import N_ACTIONS
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
-from lmag_core.agents.replay import ReplayBuffer
+from lmag_core.agents.replay import NStepWindow, ReplayBuffer
 from lmag_core.rewards import PRESETS
 from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
 from lmag_core.totals import SeasonTotals, info_at
@@ -172,8 +173,7 @@ def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Pat
         config = DQNConfig.from_json(run_dir / CONFIG_FILE)
     else:
         config = config or DQNConfig()
-        run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(
-            config.site, config.reward, config.agent_label, config.seed)
+        run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(config)
         if runs.is_run_folder(run_dir):
             raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
     if episodes is not None:
@@ -185,14 +185,28 @@ def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Pat
 
 
 # -- the steps of the loop ------------------------------------------------------------------------------
+def random_actions(rng: np.random.Generator, n: int, config: DQNConfig) -> np.ndarray:
+    """Exploration's actions: uniform over the 25 (the paper), or N and water each applied with a probability."""
+    if config.explore_n_prob is None and config.explore_w_prob is None:
+        return rng.integers(0, N_ACTIONS, size=n)
+
+    def level(p: float | None) -> np.ndarray:  # 0..4 on the 5-level grid; p: the chance of a non-zero level
+        if p is None:
+            return rng.integers(0, 5, size=n)
+        return np.where(rng.random(n) < p, rng.integers(1, 5, size=n), 0)
+
+    n_level = level(config.explore_n_prob)
+    return 5 * level(config.explore_w_prob) + n_level  # the paper's mapping: a = 5 * W level + N level
+
+
 def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   n_actions: int) -> np.ndarray:
+                   config: DQNConfig) -> np.ndarray:
     """collect: ε-greedy actions for all environments, from one batched Q-network forward."""
     n = len(states)
     explore = rng.random(n) < epsilon
-    random_actions = rng.integers(0, n_actions, size=n)
-    greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else random_actions
-    return np.where(explore, random_actions, greedy).astype(np.int64)
+    randoms = random_actions(rng, n, config)
+    greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
+    return np.where(explore, randoms, greedy).astype(np.int64)
 
 
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
@@ -276,12 +290,13 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
     obs, _ = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
     states = agent.preprocess_batch(split_batch(obs))
     seasons = [new_season() for _ in range(config.n_envs)]
+    windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
     try:
         while state.episodes_done < config.episodes:
             # 1. collect
-            epsilon = config.epsilon(state.episodes_done)
-            actions = select_actions(agent, states, epsilon, rng, envs.single_action_space.n)
+            epsilon = config.epsilon(state.episodes_done, state.global_step)
+            actions = select_actions(agent, states, epsilon, rng, config)
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
             next_states = agent.preprocess_batch(split_batch(next_obs))
 
@@ -290,8 +305,11 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
                 if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
                     seasons[i] = new_season()
                     continue
-                for _ in range(config.terminal_repeats if terminations[i] else 1):
-                    replay.add(states[i], actions[i], rewards[i], next_states[i], bool(terminations[i]))
+                ended = bool(terminations[i] or truncations[i])
+                for *transition, done, horizon in windows[i].push(states[i], actions[i], rewards[i],
+                                                                   next_states[i], bool(terminations[i]), ended):
+                    for _ in range(config.terminal_repeats if done else 1):
+                        replay.add(*transition, done, horizon)
                 seasons[i][0].add(info_at(infos, i), bool(terminations[i]))
             steps_before = state.global_step
             state.global_step += int((~resetting).sum())

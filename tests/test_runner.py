@@ -11,8 +11,11 @@ from conftest import needs_data
 from lmag_core import DSSATMaizeEnv
 from lmag_core.dssat.executable import find_standard_data
 from lmag_core.dssat.filex import Management, write_filex
-from lmag_core.dssat.runner import DSSATRunner, WeatherFile, summary_codes_first, trim_fertilizers
+from lmag_core.dssat.outputs import read_daily
+from lmag_core.dssat.runner import DSSATRunner, RunMode
 from lmag_core.dssat.sites import find_data_file
+from lmag_core.dssat.trimming import WeatherFile, summary_codes_first, trim_fertilizers
+from lmag_core.variables import VARIABLES, Conversion
 
 
 def assert_same(a, b):
@@ -26,7 +29,7 @@ def season():
     """The florida-1982 setup and a schedule with N and irrigation events."""
     env = DSSATMaizeEnv(site="florida-1982", weather="fixed")
     env.reset(seed=0)
-    setup = env._setup
+    setup = env.simulator.setup
     env.close()
     start = setup.controls.start
     m = Management()
@@ -90,6 +93,14 @@ def test_trimmed_runs_equal_stock_runs(season, end_day):
         assert trimmed.trimmed  # no fallback was needed
 
 
+def test_a_failed_run_is_retried_in_a_single_process_then_on_the_stock_files():
+    modes = [RunMode(batch=True, trimmed=True)]
+    while (fallback := modes[-1].fallback()) is not None:
+        modes.append(fallback)
+    assert modes == [RunMode(True, True), RunMode(False, True), RunMode(False, False)]
+    assert RunMode(batch=True, trimmed=False).fallback() == RunMode(batch=False, trimmed=False)
+
+
 @needs_data
 def test_a_failing_trimmed_run_falls_back_to_the_stock_files(season):
     setup, m = season
@@ -109,6 +120,29 @@ def test_a_fertilizer_outside_the_trimmed_table_uses_the_stock_files(season):
         assert not trimmed.trimmed
         assert_same(urea, run(stock, setup, m, fertilizer_code="FE005"))
         assert not np.array_equal(urea.values["nupt"], run(stock, setup, m).values["nupt"])  # FE005 applied
+
+
+@needs_data
+def test_each_variable_is_the_dssat_column_its_schema_entry_names(season):
+    """On the last day of a run, every variable is the column variables.py names for it, converted."""
+    setup, m = season
+    with DSSATRunner(setup.inputs) as runner:
+        parsed = run(runner, setup, m, setup.controls.start + dt.timedelta(days=60))
+        das = parsed.n_days  # the last day's DAS
+        for v in VARIABLES:
+            if v.conversion is Conversion.STAGE:  # OVERVIEW.OUT's event table: see the environment tests
+                continue
+            cols, rows = read_daily(runner.folder / v.output[0])
+            assert v.columns(cols), v.name
+            column = rows[:, [cols.index(c) for c in v.columns(cols)]]
+            today, yesterday = (column[rows[:, cols.index("DAS")] == d][0] for d in (das, das - 1))
+            expected = {
+                Conversion.ONE_MINUS: 1.0 - today,
+                Conversion.M_TO_CM: today * 100.0,
+                Conversion.DAILY: today - yesterday,
+            }.get(v.conversion, today)  # AS_IS, and ZERO_BEFORE_PLANTING on a day after planting
+            got = parsed.values[v.name][das - 1]
+            np.testing.assert_array_equal(got, expected if v.per_layer else expected[0], err_msg=v.name)
 
 
 def schedules(setup, n=6, seed=0):
@@ -146,7 +180,7 @@ def test_one_batch_process_runs_seasons_as_fresh_processes_do(season):
 def test_batch_process_restarts_when_the_weather_seed_changes():
     env = DSSATMaizeEnv(site="florida-1982", weather="generated")
     env.reset(seed=0)
-    setup = env._setup
+    setup = env.simulator.setup
     env.close()
     m, end = schedules(setup, n=1)[0]
     y = setup.controls.start.year
@@ -186,7 +220,7 @@ def test_a_killed_python_leaves_no_dssat_process_and_its_folder_is_swept(monkeyp
     script = (
         "from lmag_core import DSSATMaizeEnv\n"
         "env = DSSATMaizeEnv(site='florida'); env.reset(seed=0); env.step(7)\n"
-        "print(env._runner._server.proc.pid, env._runner.folder, flush=True)\n"
+        "print(env.simulator.runner._server.proc.pid, env.simulator.runner.folder, flush=True)\n"
         "import time; time.sleep(60)\n"
     )
     python = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)

@@ -4,7 +4,9 @@ Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512,
 16 environment steps, a hard target copy every 128 steps, Adam lr 1e-5, MSE loss with every gradient
 clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
 times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
-target copy every 120). Options beyond the paper: Double DQN, Huber loss, soft target updates (``tau``).
+target copy every 120). Options beyond the paper: Double DQN, Huber loss, soft target updates (``tau``),
+n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling.
+Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
 
 The config is data: ``to_json``/``from_json`` round-trip it with a version stamp; unknown keys raise.
 """
@@ -17,6 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
+from lmag_core.agents.recipes import RECIPES, recipe_values
 from lmag_core.agents.replay import ReplaySamples
 from lmag_core.config import JSONConfig
 from lmag_core.env import MODES as ENV_MODES
@@ -25,8 +28,6 @@ from lmag_core.errors import ConfigError
 AGENTS = ("lm", "mlp")
 LOSSES = ("mse", "huber")
 
-# The traditional (MLP) agent's reference values, applied by DQNConfig.for_agent("mlp").
-MLP_OVERRIDES = {"agent": "mlp", "batch_size": 1024, "train_frequency": 4, "target_network_frequency": 120}
 
 
 @dataclass
@@ -46,6 +47,7 @@ class DQNConfig(JSONConfig):
     mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
     lm: LMQNetworkConfig = field(default_factory=LMQNetworkConfig)  # the LM Q-network (seq_len, seed: set per run)
     # run
+    recipe: str = "paper"  # the recipe the values came from (lmag_core.agents.recipes): 'paper' or 'lab'
     episodes: int = 300  # training seasons
     seed: int = 0  # seeds networks, exploration, replay sampling and the environments
     n_envs: int = 1  # parallel environments (>1: subprocess workers, AsyncVectorEnv)
@@ -65,6 +67,10 @@ class DQNConfig(JSONConfig):
     epsilon_start: float = 1.0  # exploration rate of the first episode
     epsilon_decay: float = 0.994  # ε multiplied by this after each episode
     epsilon_min: float = 0.01  # floor of ε
+    epsilon_decay_steps: int | None = None  # set: ε falls linearly to epsilon_min over this many env steps
+    explore_n_prob: float | None = None  # set: a random action applies N with this probability (else uniform)
+    explore_w_prob: float | None = None  # set: a random action irrigates with this probability (else uniform)
+    n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     terminal_repeats: int = 8  # times the terminal transition is stored (paper: 8)
     reward_scale: float = 1.0  # rewards are multiplied by this before learning (logs keep $/ha)
     # logging and checkpoints
@@ -78,7 +84,7 @@ class DQNConfig(JSONConfig):
         self.mlp_hidden_sizes = tuple(int(h) for h in self.mlp_hidden_sizes)
         if isinstance(self.lm, dict):
             self.lm = LMQNetworkConfig.from_dict(self.lm)
-        for name, choices in (("agent", AGENTS), ("loss", LOSSES), ("env_mode", ENV_MODES)):
+        for name, choices in (("agent", AGENTS), ("loss", LOSSES), ("env_mode", ENV_MODES), ("recipe", RECIPES)):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"{name} must be one of {', '.join(choices)}, not {getattr(self, name)!r}")
         if not self.mlp_hidden_sizes or min(self.mlp_hidden_sizes) < 1:
@@ -95,6 +101,7 @@ class DQNConfig(JSONConfig):
             "terminal_repeats",
             "checkpoint_every",
             "eval_episodes",
+            "n_step",
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -106,12 +113,16 @@ class DQNConfig(JSONConfig):
             raise ConfigError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must lie in [0, 1], got {self.gamma}")
+        for name in ("explore_n_prob", "explore_w_prob"):
+            if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must lie in [0, 1] or be None, got {getattr(self, name)}")
+        if self.epsilon_decay_steps is not None and self.epsilon_decay_steps < 1:
+            raise ConfigError(f"epsilon_decay_steps must be a positive integer or None, got {self.epsilon_decay_steps}")
 
     @classmethod
-    def for_agent(cls, agent: str, **overrides) -> DQNConfig:
-        """The reference values of ``agent`` ('lm' or 'mlp'), then ``overrides`` (``lm`` may be a dict of changes)."""
-        base = dict(MLP_OVERRIDES) if agent == "mlp" else {"agent": agent}
-        return cls().replace(**{**base, **overrides})
+    def for_agent(cls, agent: str, recipe: str = "paper", **overrides) -> DQNConfig:
+        """``recipe``'s values for ``agent`` ('lm' or 'mlp'), then ``overrides`` (``lm`` may be a dict of changes)."""
+        return cls().replace(agent=agent, **recipe_values(recipe, agent)).replace(**overrides)
 
     @property
     def agent_label(self) -> str:
@@ -122,8 +133,11 @@ class DQNConfig(JSONConfig):
     def min_transitions(self) -> int:
         return self.batch_size if self.learning_starts is None else self.learning_starts
 
-    def epsilon(self, episodes_done: int) -> float:
-        """ε of the episode that starts after ``episodes_done`` finished ones."""
+    def epsilon(self, episodes_done: int, global_step: int = 0) -> float:
+        """ε now: per episode (the paper: decayed after each finished one) or linear in environment steps."""
+        if self.epsilon_decay_steps is not None:
+            fraction = min(1.0, global_step / self.epsilon_decay_steps)
+            return self.epsilon_start + fraction * (self.epsilon_min - self.epsilon_start)
         return max(self.epsilon_min, self.epsilon_start * self.epsilon_decay**episodes_done)
 
 
@@ -148,7 +162,7 @@ class DQN:
             else:
                 next_value = next_q.max(dim=1).values
             rewards = samples.rewards * c.reward_scale
-            return rewards + c.gamma * next_value * (1.0 - samples.dones)
+            return rewards + c.gamma**samples.horizons * next_value * (1.0 - samples.dones)
 
     def update(self, samples: ReplaySamples) -> dict[str, float]:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""

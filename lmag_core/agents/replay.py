@@ -6,6 +6,7 @@ safetensors) and ``rng_state`` only JSON-able data, so a checkpoint never needs 
 
 from __future__ import annotations
 
+from collections import deque
 from typing import NamedTuple
 
 import numpy as np
@@ -18,6 +19,7 @@ class ReplaySamples(NamedTuple):
     next_observations: torch.Tensor  # (B, state_size)
     rewards: torch.Tensor  # (B,) float32
     dones: torch.Tensor  # (B,) float32: 1 where next_observations is terminal (no bootstrap)
+    horizons: torch.Tensor  # (B,) float32: environment steps from observations to next_observations (n-step)
 
 
 class ReplayBuffer:
@@ -30,6 +32,7 @@ class ReplayBuffer:
         self.actions = np.zeros(self.capacity, dtype=np.int64)
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
         self.dones = np.zeros(self.capacity, dtype=np.float32)
+        self.horizons = np.ones(self.capacity, dtype=np.float32)
         self.pos = 0
         self.full = False
         self.rng = np.random.default_rng(seed)
@@ -37,7 +40,10 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.capacity if self.full else self.pos
 
-    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, done: bool) -> None:
+    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, done: bool,
+            horizon: int = 1) -> None:
+        """Store a transition; ``reward`` is the (discounted) sum over ``horizon`` steps for n-step returns."""
+        self.horizons[self.pos] = horizon
         self.observations[self.pos] = obs
         self.next_observations[self.pos] = next_obs
         self.actions[self.pos] = action
@@ -54,6 +60,7 @@ class ReplayBuffer:
             next_observations=torch.from_numpy(self.next_observations[idx]),
             rewards=torch.from_numpy(self.rewards[idx]),
             dones=torch.from_numpy(self.dones[idx]),
+            horizons=torch.from_numpy(self.horizons[idx]),
         )
 
     # checkpoints ------------------------------------------------------------------------------------
@@ -66,6 +73,7 @@ class ReplayBuffer:
             "actions": torch.from_numpy(self.actions[:n].copy()),
             "rewards": torch.from_numpy(self.rewards[:n].copy()),
             "dones": torch.from_numpy(self.dones[:n].copy()),
+            "horizons": torch.from_numpy(self.horizons[:n].copy()),
         }
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], pos: int, full: bool) -> None:
@@ -74,8 +82,9 @@ class ReplayBuffer:
             raise ValueError(
                 f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}"
             )
-        for name in ("observations", "next_observations", "actions", "rewards", "dones"):
-            getattr(self, name)[:n] = tensors[name].numpy()
+        for name in ("observations", "next_observations", "actions", "rewards", "dones", "horizons"):
+            if name in tensors:  # checkpoints before n-step returns have no horizons: all 1
+                getattr(self, name)[:n] = tensors[name].numpy()
         self.pos, self.full = int(pos), bool(full)
 
     def counters(self) -> dict:
@@ -84,3 +93,29 @@ class ReplayBuffer:
     def load_counters(self, data: dict) -> None:
         self.pos, self.full = int(data["pos"]), bool(data["full"])
         self.rng.bit_generator.state = data["rng"]
+
+
+class NStepWindow:
+    """One environment's last ``n`` steps, folded into n-step transitions (n = 1: plain one-step transitions).
+
+    ``push`` returns the transitions ready for the replay buffer as tuples ``(obs, action, return, next_obs,
+    done, horizon)``: the oldest step once ``n`` are held, and every held step when the season ends, each with
+    the discounted reward sum up to the newest observation and the number of steps it spans.
+    """
+
+    def __init__(self, n: int, gamma: float) -> None:
+        self.n, self.gamma = int(n), float(gamma)
+        self.steps: deque = deque()
+
+    def push(self, obs, action, reward: float, next_obs, done: bool, ended: bool) -> list[tuple]:
+        self.steps.append((obs, action, float(reward)))
+        ready = [self._fold(next_obs, done)] if len(self.steps) == self.n else []
+        while ended and self.steps:  # the season is over: nothing further to add to what is held
+            ready.append(self._fold(next_obs, done))
+        return ready
+
+    def _fold(self, next_obs, done: bool) -> tuple:
+        horizon = len(self.steps)
+        ret = sum(self.gamma**k * r for k, (_, _, r) in enumerate(self.steps))
+        obs, action, _ = self.steps.popleft()
+        return obs, action, ret, next_obs, done, horizon

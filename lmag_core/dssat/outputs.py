@@ -1,7 +1,8 @@
 """Parsing DSSAT's daily output files into one table of observation variables per day.
 
-Only the columns the environment needs are read. Parsing is vectorised (one numpy conversion per
-file), because each environment step may parse a whole season.
+What is read, from which file and column, and how it is converted, is the schema's (``variables``):
+only those columns are read. Parsing is vectorised (one numpy conversion per file), because each
+environment step may parse a whole season.
 """
 
 from __future__ import annotations
@@ -14,7 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DSSATRunError
+from ..variables import VARIABLES, Conversion, Variable
 
+SEASON_FILE = "PlantGro.OUT"  # a row per day from planting: the season's length and its planted days
+STAGES_FILE = "OVERVIEW.OUT"  # the growth-stage events (maturity, and Conversion.STAGE variables)
 MATURITY = 10  # RSTG code of physiological maturity in OVERVIEW.OUT
 _MONTHS = {m: i + 1 for i, m in enumerate("JAN FEB MAR APR MAY JUN JUL AUG SEP OCT NOV DEC".split())}
 _STAGE_LINE = re.compile(r"^\s*(\d{1,2}) ([A-Z]{3})\s+(-?\d+) (.{10})\s.*\s(\d+)\s*$")
@@ -51,7 +55,7 @@ def read_stages(path: Path, start: dt.date) -> list[tuple[dt.date, int]]:
     """(date, RSTG code) of each growth-stage event in OVERVIEW.OUT, in order (10 = maturity)."""
     events: list[tuple[dt.date, int]] = []
     if not path.exists():
-        raise DSSATRunError("DSSAT did not write OVERVIEW.OUT")
+        raise DSSATRunError(f"DSSAT did not write {path.name}")
     in_table = False
     for line in path.read_text(errors="replace").splitlines():
         if "CROP GROWTH" in line and "BIOMASS" in line:
@@ -78,7 +82,7 @@ class SimulatedSeason:
     values: dict[str, np.ndarray]  # name → (n_days,) or (n_days, n_layers) for sw
     matured: bool  # physiological maturity was reached (False: forced end date, or crop failure)
     forced_end: dt.date | None = None  # the run was told to stop (harvest) on this date
-    raw: dict[str, np.ndarray] | None = None  # parsed columns by file, one row per DAS (for reuse)
+    raw: dict[str, np.ndarray] | None = None  # columns read, by file, and "planted", a row per DAS (reuse)
 
     @property
     def reusable_days(self) -> int:
@@ -95,15 +99,10 @@ class SimulatedSeason:
     def observation(self, index: int) -> dict[str, np.ndarray]:
         return {k: np.asarray(v[index], dtype=np.float32) for k, v in self.values.items()}
 
-    @property
-    def grain_yield(self) -> float:
-        """Grain yield on the last simulated day (kg/ha dry)."""
-        return float(self.values["grnwt"][-1])
 
-
-def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[str], fill: float = 0.0) -> np.ndarray:
-    """Columns ``wanted`` on days DAS 1..n_days; days a file does not cover get ``fill``."""
-    out = np.full((n_days, len(wanted)), fill)
+def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[str]) -> np.ndarray:
+    """Columns ``wanted`` on days DAS 1..n_days; days a file does not cover get 0."""
+    out = np.full((n_days, len(wanted)), 0.0)
     das = values[:, columns.index("DAS")].astype(int)
     keep = (das >= 1) & (das <= n_days)
     idx = [columns.index(c) for c in wanted]
@@ -111,15 +110,26 @@ def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[st
     return out
 
 
-# The daily files and columns parsed, by the name of their table in SimulatedSeason.raw.
-_COLUMNS = {
-    "crop": ("PlantGro.OUT", ["DAP", "DTTD", "GWAD", "NSTD", "RDPD", "WSPD", "CWAD", "L#SD", "LAID"]),
-    "water": ("SoilWat.OUT", ["IRRC", "ROFC", "DTWT"]),  # + the SW*D layer columns
-    "nitro": ("SoilNi.OUT", ["NAPC", "NLCC"]),
-    "uptake": ("PlantN.OUT", ["NUPC"]),
-    "ep": ("ET.OUT", ["EPAA"]),
-    "weather": ("Weather.OUT", ["PRED", "SRAD", "TMXD", "TMND"]),
+# Each conversion of the schema but STAGE (a table of events, read with read_stages), on a daily column.
+_CONVERT = {
+    Conversion.AS_IS: lambda x, planted: x,
+    Conversion.ZERO_BEFORE_PLANTING: lambda x, planted: np.where(planted, x, 0.0),
+    Conversion.ONE_MINUS: lambda x, planted: np.where(planted, 1.0 - x, 1.0),
+    Conversion.M_TO_CM: lambda x, planted: x * 100.0,
+    Conversion.DAILY: lambda x, planted: np.diff(x, prepend=0.0),
 }
+
+
+def _by_file(variables: tuple[Variable, ...]) -> dict[str, list[Variable]]:
+    """The daily variables (all but STAGE) by the file they are read from, SEASON_FILE first (it sets the days)."""
+    files: dict[str, list[Variable]] = {SEASON_FILE: []}
+    for v in variables:
+        if v.conversion is not Conversion.STAGE:
+            files.setdefault(v.output[0], []).append(v)
+    return files
+
+
+_DAILY_FILES = _by_file(VARIABLES)
 
 
 def parse_season(
@@ -127,67 +137,48 @@ def parse_season(
 ) -> SimulatedSeason:
     """Read one run's outputs from ``folder``; the season lasts until the last PlantGro day.
 
-    ``reuse=(previous, days)``: the first ``days`` days are known to equal ``previous`` (a run with the
-    same inputs and the same management before them), so only the later rows are converted.
+    Every variable of ``variables.VARIABLES`` is read from its output file and column and converted as
+    the schema says. ``reuse=(previous, days)``: the first ``days`` days are known to equal ``previous``
+    (a run with the same inputs and the same management before them), so only the later rows are converted.
     """
     keep = 0
     if reuse is not None:
         previous, days = reuse
         keep = max(0, min(days, previous.reusable_days)) if previous.raw is not None else 0
-    pg_cols, pg = read_daily(folder / "PlantGro.OUT", after_das=keep)
+    pg_cols, pg = read_daily(folder / SEASON_FILE, after_das=keep)
     if len(pg) == 0 and keep == 0:
-        raise DSSATRunError("PlantGro.OUT is empty: the crop was never planted")
+        raise DSSATRunError(f"{SEASON_FILE} is empty: the crop was never planted")
     n_days = int(pg[-1, pg_cols.index("DAS")]) if len(pg) else keep
-    raw: dict[str, np.ndarray] = {}
+    raw: dict[str, np.ndarray] = {}  # by file: its columns the schema reads, one row per DAS
+    index: dict[str, list[int]] = {}  # by variable: its columns in raw[its file]
     planted = np.zeros(n_days, dtype=bool)
     planted[pg[:, pg_cols.index("DAS")].astype(int) - 1] = True
-    for table, (name, wanted) in _COLUMNS.items():
-        cols, vals = (pg_cols, pg) if name == "PlantGro.OUT" else read_daily(folder / name, after_das=keep)
-        if name == "SoilWat.OUT":
-            wanted = wanted + [c for c in cols if re.fullmatch(r"SW\d+D", c)]
-        raw[table] = _by_das(cols, vals, n_days, wanted)
+    for name, variables in _DAILY_FILES.items():
+        cols, vals = (pg_cols, pg) if name == SEASON_FILE else read_daily(folder / name, after_das=keep)
+        reads = {v.name: v.columns(cols) for v in variables}
+        wanted = list(dict.fromkeys(c for found in reads.values() for c in found))
+        raw[name] = _by_das(cols, vals, n_days, wanted)
+        index.update({v: [wanted.index(c) for c in found] for v, found in reads.items()})
     if keep:
         for table in raw:
             raw[table][:keep] = previous.raw[table][:keep]
         planted[:keep] = previous.raw["planted"][:keep]
     raw["planted"] = planted
-    crop, water, nitro = raw["crop"], raw["water"], raw["nitro"]
-    uptake, ep, weather = raw["uptake"], raw["ep"], raw["weather"]
 
     stage = np.full(n_days, 7.0)  # pre-sowing until the first event says otherwise
-    events = read_stages(folder / "OVERVIEW.OUT", start)
+    events = read_stages(folder / STAGES_FILE, start)
     for date, code in events:
         i = (date - start).days
         if 0 <= i < n_days:
             stage[i:] = 6 if code == MATURITY else code  # CERES keeps stage 6 from end of grain fill to harvest
 
-    cleach = nitro[:, 1]
-    runoff_cum = water[:, 1]
-    values = {
-        "cumsumfert": nitro[:, 0],
-        "dap": np.where(planted, crop[:, 0], 0.0),
-        "dtt": crop[:, 1],
-        "ep": ep[:, 0],
-        "grnwt": crop[:, 2],
-        "istage": stage,
-        "nstres": np.where(planted, 1.0 - crop[:, 3], 1.0),
-        "rtdep": crop[:, 4] * 100.0,  # RDPD is in m
-        "srad": weather[:, 1],
-        "sw": water[:, 3:],
-        "swfac": np.where(planted, 1.0 - crop[:, 5], 1.0),
-        "tmax": weather[:, 2],
-        "topwt": crop[:, 6],
-        "totir": water[:, 0],
-        "vstage": crop[:, 7],
-        "wtdep": water[:, 2],
-        "xlai": crop[:, 8],
-        "rain": weather[:, 0],
-        "tmin": weather[:, 3],
-        "cleach": cleach,
-        "tleachd": np.diff(cleach, prepend=0.0),
-        "runoff": np.diff(runoff_cum, prepend=0.0),
-        "nupt": uptake[:, 0],
-    }
+    values = {}
+    for v in VARIABLES:
+        if v.conversion is Conversion.STAGE:
+            values[v.name] = stage
+            continue
+        x = raw[v.output[0]][:, index[v.name] if v.per_layer else index[v.name][0]]
+        values[v.name] = _CONVERT[v.conversion](x, planted)
     maturity = [(date - start).days for date, code in events if code == MATURITY]
     matured = bool(maturity) and maturity[0] < n_days
     if matured and maturity[0] < n_days - 1:

@@ -1,0 +1,48 @@
+"""Training recipes as data: named sets of DQNConfig values, applied by ``DQNConfig.for_agent(agent, recipe)``.
+
+``paper`` is the paper's reference code (the DQNConfig defaults; its traditional MLP agent with batch 1024,
+an update every 4 steps and a target copy every 120). ``lab`` is this project's recipe for agents that learn
+in lab time on a 2-core CPU; ``docs/training.md`` justifies each departure from the paper by a measured
+learning curve. Each recipe has values for every agent (``"all"``) and per agent (``"mlp"``, ``"lm"``).
+"""
+
+from __future__ import annotations
+
+RECIPES: dict[str, dict[str, dict]] = {
+    "paper": {
+        "all": {},
+        "mlp": {"batch_size": 1024, "train_frequency": 4, "target_network_frequency": 120},
+        "lm": {},
+    },
+    "lab": {
+        "all": {
+            "reward_scale": 1e-3,  # $/ha to k$/ha: the harvest reward (~1,700) and daily costs (~30) near 1
+            "gamma": 1.0,  # the season is finite and dap is observed: score what is evaluated, undiscounted
+            "n_step": 8,  # the yield arrives once, at harvest: n-step returns carry it back 8x faster
+            "double_dqn": True,
+            "loss": "huber",
+            "batch_size": 128,
+            "train_frequency": 1,  # one update per environment step: DSSAT, not the update, is the cost
+            "target_network_frequency": 1,
+            "tau": 0.005,  # soft target updates every step
+            "learning_starts": 1000,
+            "epsilon_decay_steps": 8000,  # ε per step, 1 -> 0.02 over about 60 seasons
+            "epsilon_min": 0.02,
+            "explore_n_prob": 0.08,  # a random day fertilises with p = 0.08, not 0.8: ~1,000 kg N/season, not 10,000
+            "explore_w_prob": 0.3,
+            "terminal_repeats": 1,
+            "eval_every": 5,
+        },
+        "mlp": {"learning_rate": 5e-4},
+        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "cls"}},
+    },
+}
+
+
+def recipe_values(recipe: str, agent: str) -> dict:
+    """The DQNConfig values ``recipe`` sets for ``agent``."""
+    if recipe not in RECIPES:
+        from lmag_core.errors import ConfigError
+
+        raise ConfigError(f"unknown recipe {recipe!r}; recipes: {', '.join(RECIPES)}")
+    return {**RECIPES[recipe]["all"], **RECIPES[recipe].get(agent, {}), "recipe": recipe}
