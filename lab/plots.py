@@ -14,10 +14,12 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS
+from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS, decode
+from lmag_core.rewards import PRESETS
 
 N_LABELS = [f"N {n:g}" for n in N_LEVELS]
 W_LABELS = [f"W {w:g}" for w in IRRIGATION_LEVELS]
+GRID_SHAPE = (len(N_LEVELS), len(IRRIGATION_LEVELS))  # rows N levels, columns irrigation levels
 
 # (panel title, [(column of Season.frame(), trace name, secondary y)])
 GROWTH_PANELS: tuple[tuple[str, list[tuple[str, str, bool]]], ...] = (
@@ -70,13 +72,18 @@ class _null:
         return False
 
 
-def q_grid(q_values: Sequence[float]) -> np.ndarray:
-    """The 25 Q-values as a 5×5 grid: rows N levels (0..160 kg/ha), columns irrigation levels (0..24 mm).
+def action_cell(action: int) -> tuple[int, int]:
+    """(row, column) of a discrete action in the Q grid: the indices of its N and irrigation levels."""
+    n_kg_ha, irrigation_mm = decode(action)  # the action layout is lmag_core.actions'
+    return N_LEVELS.index(n_kg_ha), IRRIGATION_LEVELS.index(irrigation_mm)
 
-    Action a applies N = 40·(a mod 5) and W = 6·(a div 5), so grid[i, j] = q[5·j + i].
-    """
-    q = np.asarray(q_values, dtype=np.float64).reshape(5, 5)  # q[j, i]: j irrigation index, i N index
-    return q.T
+
+def q_grid(q_values: Sequence[float]) -> np.ndarray:
+    """The 25 Q-values as a 5×5 grid: rows N levels (0..160 kg/ha), columns irrigation levels (0..24 mm)."""
+    grid = np.empty(GRID_SHAPE)
+    for action, q in enumerate(np.asarray(q_values, dtype=np.float64)):
+        grid[action_cell(action)] = q
+    return grid
 
 
 Q_TITLE = "Q-values (rows: N kg/ha, columns: irrigation mm)"
@@ -91,7 +98,7 @@ def q_heatmap(widget: bool = True, height: int = 340, width: int = 520) -> go.Fi
         [
             # Cells at the default indices 0..4, labelled by ticks (category labels on a heatmap are lost by
             # plotly 7's FigureWidget front end, which then fails to draw it).
-            go.Heatmap(z=np.zeros((5, 5)), colorscale="Viridis", colorbar=dict(title="Q"),
+            go.Heatmap(z=np.zeros(GRID_SHAPE), colorscale="Viridis", colorbar=dict(title="Q"),
                        customdata=[[f"{n:g} kg N/ha, {w:g} mm" for w in IRRIGATION_LEVELS] for n in N_LEVELS],
                        hovertemplate="%{customdata}: Q=%{z:.3f}<extra></extra>"),
             go.Scatter(x=[], y=[], mode="markers+text", name="greedy", text=[], textposition="middle center",
@@ -103,8 +110,8 @@ def q_heatmap(widget: bool = True, height: int = 340, width: int = 520) -> go.Fi
     # A fixed width: a heatmap first drawn in a not yet laid-out (zero-width) widget box never recovers.
     fig.update_layout(title=Q_TITLE, height=height, width=width,
                       margin=dict(l=60, r=20, t=40, b=40), showlegend=False)
-    fig.update_xaxes(tickvals=list(range(5)), ticktext=W_LABELS, title_text="irrigation (mm)")
-    fig.update_yaxes(tickvals=list(range(5)), ticktext=N_LABELS, title_text="nitrogen (kg N/ha)")
+    fig.update_xaxes(tickvals=list(range(len(W_LABELS))), ticktext=W_LABELS, title_text="irrigation (mm)")
+    fig.update_yaxes(tickvals=list(range(len(N_LABELS))), ticktext=N_LABELS, title_text="nitrogen (kg N/ha)")
     return _figure(fig, widget)
 
 
@@ -112,7 +119,7 @@ def update_q_heatmap(fig: go.Figure, q_values: Sequence[float] | None, taken_act
     """Show ``q_values`` (None: blank), a star on the greedy action and a ring on ``taken_action``."""
     with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
         if q_values is None:  # zeros, not NaN (invalid JSON in widget messages) nor hidden (plotly.js then fails)
-            fig.data[0].z = np.zeros((5, 5))
+            fig.data[0].z = np.zeros(GRID_SHAPE)
             fig.data[1].x, fig.data[1].y = [], []
             fig.layout.title.text = Q_TITLE + " — this policy has none"
         else:
@@ -124,7 +131,12 @@ def update_q_heatmap(fig: go.Figure, q_values: Sequence[float] | None, taken_act
         if taken_action is None:
             fig.data[2].x, fig.data[2].y = [], []
         else:
-            fig.data[2].x, fig.data[2].y = [taken_action // 5], [taken_action % 5]
+            i, j = action_cell(taken_action)
+            fig.data[2].x, fig.data[2].y = [j], [i]
+
+
+# The fields of lmag_core.training's episodes.jsonl that the training panels plot: x, then one per panel.
+TRAINING_COLUMNS = ("episode", "return", "epsilon", "yield_kg_ha")
 
 
 def training_figure(widget: bool = True, height: int = 480) -> go.Figure:
@@ -140,9 +152,9 @@ def training_figure(widget: bool = True, height: int = 480) -> go.Figure:
 
 
 def update_training(fig: go.Figure, log: pd.DataFrame) -> None:
-    """Fill the training panels from a log table with columns episode, return, epsilon, yield_kg_ha."""
+    """Fill the training panels from a table of episodes.jsonl rows (columns :data:`TRAINING_COLUMNS`)."""
     with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
-        for trace, column in zip(fig.data, ("return", "epsilon", "yield_kg_ha"), strict=True):
+        for trace, column in zip(fig.data, TRAINING_COLUMNS[1:], strict=True):
             trace.x = log["episode"].to_numpy() if "episode" in log else []
             trace.y = log[column].to_numpy() if column in log else []
 
@@ -174,7 +186,7 @@ def season_figure(frame: pd.DataFrame, title: str = "") -> go.Figure:
     return fig
 
 
-def returns_figure(table: pd.DataFrame, columns: Sequence[str] = ("RF1", "RF2", "RF3", "RF4", "RF5"),
+def returns_figure(table: pd.DataFrame, columns: Sequence[str] = tuple(PRESETS),
                    widget: bool = False, height: int = 380) -> go.Figure:
     """Grouped bars: each policy's return under each reward in ``columns`` (how the weights change what is best)."""
     fig = go.Figure([go.Bar(name=str(row["policy"]), x=list(columns), y=[row[c] for c in columns])

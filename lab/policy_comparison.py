@@ -1,7 +1,8 @@
 """PolicyComparison: the paper's table (N, irrigation, yield, RF1–RF5) for chosen policies, with a bar chart.
 
 Scores come from ``lmag_core.season.score_policies`` (whole greedy seasons run by ``lmag_core.evaluation``,
-mean over the episodes). ``on_run()`` computes; ``table`` holds the result.
+mean over the episodes); the columns and their headers are ``lmag_core.evaluation.METRICS`` and
+``METRIC_LABELS``. ``on_run()`` computes; ``table`` holds the result.
 """
 
 from __future__ import annotations
@@ -14,26 +15,24 @@ import ipywidgets as W
 import pandas as pd
 
 from lmag_core import LmagError, available_baselines, available_sites
+from lmag_core.evaluation import LOWER_IS_BETTER, METRIC_LABELS, METRICS
+from lmag_core.rewards import PRESETS
 from lmag_core.season import score_policies
 
 from . import plots
 
-METRICS = ("RF1", "RF2", "RF3", "RF4", "RF5", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha")
-HEADERS = {"n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
-           "leaching_kg_ha": "N leaching (kg/ha)"}
-LOWER_IS_BETTER = ("n_kg_ha", "irrigation_mm", "leaching_kg_ha")
-
 
 def styled(table: pd.DataFrame) -> str:
     """HTML of the table with the paper's headers, the best value of each column in bold."""
-    columns = [c for c in table.columns if c != "policy" and c not in ("steps", "dssat_runs", "seed", "episode")]
-    shown = table.set_index("policy")[columns].rename(columns=HEADERS)
-    lower = [HEADERS[c] for c in LOWER_IS_BETTER]
+    columns = [c for c in table.columns if c in METRICS or c in METRIC_LABELS]
+    shown = table.set_index("policy")[columns].rename(columns=METRIC_LABELS)
+    lower = [METRIC_LABELS[c] for c in LOWER_IS_BETTER]
+    amounts = {METRIC_LABELS[c] for c in METRICS if c in METRIC_LABELS}  # kg/ha and mm: whole numbers
     best = {c: (shown[c].min() if c in lower else shown[c].max())
             for c in shown.columns if pd.api.types.is_numeric_dtype(shown[c])}
 
     def cell(column, value):
-        text = f"{value:,.0f}" if abs(value) >= 100 or column in HEADERS.values() else f"{value:,.1f}"
+        text = f"{value:,.0f}" if abs(value) >= 100 or column in amounts else f"{value:,.1f}"
         return f"<b>{text}</b>" if column in best and value == best[column] else text
 
     head = "".join(f"<th>{html.escape(c)}</th>" for c in ["policy", *shown.columns])
@@ -48,7 +47,7 @@ def styled(table: pd.DataFrame) -> str:
 class PolicyComparison:
     """Choose policies, a site and seeds; Run scores them; a dropdown picks the charted column.
 
-    ``agents`` adds trained agents (label → anything ``lmag_core.season.as_policy`` accepts) to the baselines.
+    ``agents`` adds trained agents (label → anything ``lmag_core.catalog.load_policy`` accepts) to the baselines.
     """
 
     def __init__(self, site: str = "florida", agents: Mapping[str, Any] | None = None,
@@ -61,7 +60,9 @@ class PolicyComparison:
         self.policies = W.SelectMultiple(options=options, value=tuple(chosen), description="Policies", rows=6)
         self.episodes = W.BoundedIntText(value=episodes, min=1, max=400, description="Seasons")
         self.seed = W.BoundedIntText(value=seed, min=0, max=2**31 - 1, description="First seed")
-        self.metric = W.Dropdown(options=list(METRICS), value="RF1", description="Chart")
+        # The presets first, as the chart opens on RF1.
+        self.metric = W.Dropdown(options=[*PRESETS, *(m for m in METRICS if m not in PRESETS)], value="RF1",
+                                 description="Chart")
         self.run_button = W.Button(description="Run", icon="play", button_style="primary")
         self.run_button.on_click(lambda _: self.on_run())
         self.metric.observe(lambda change: self.on_metric(change["new"]), names="value")

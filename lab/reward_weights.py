@@ -1,12 +1,14 @@
 """RewardWeightsWidget: choose the reward r_t = w1·Y·[harvest] − w2·N_t − w3·W_t − w4·L_t.
 
 A preset dropdown (RF1–RF5, or custom), four sliders and a text box for typed weights. The equation is
-shown with the current numbers. Typed weights that are not four finite, non-negative numbers are refused
-with a visible message and leave the weights unchanged.
+shown with the current numbers. Typed weights (3 or 4 numbers separated by commas, semicolons or spaces, or a
+preset name) are read by ``lmag_core.rewards.as_weights``; what it refuses (not numbers, not finite, negative,
+too few) is shown with its message and leaves the weights unchanged.
 """
 
 from __future__ import annotations
 
+import html
 import re
 from collections.abc import Callable
 
@@ -89,20 +91,11 @@ class RewardWeightsWidget:
         """Use the typed weights; on bad input show why and keep the current weights. True if applied."""
         if text is not None:
             self.text.value = text
-        raw = self.text.value.strip()
         try:
-            parts = [p for p in re.split(r"[,;\s]+", raw) if p]
-            if len(parts) not in (3, 4):
-                raise InvalidWeightsError(f"type 3 or 4 numbers (w1, w2, w3[, w4]), got {len(parts)}")
-            try:
-                values = [float(p) for p in parts]
-            except ValueError:
-                raise InvalidWeightsError(f"{raw!r} is not a list of numbers") from None
-            weights = as_weights(values)  # rejects nan and inf
-            if any(v < 0 for v in weights.as_tuple()):
-                raise InvalidWeightsError("weights must be >= 0 (the equation already subtracts the costs)")
+            # as_weights reads 'w1,w2,w3[,w4]'; the box also takes semicolons or spaces between the numbers.
+            weights = as_weights(",".join(p for p in re.split(r"[,;\s]+", self.text.value) if p))
         except InvalidWeightsError as exc:
-            self.message.value = f"<span style='color:#b00020'><b>Not applied:</b> {_escape(str(exc))}</span>"
+            self.message.value = f"<span style='color:#b00020'><b>Not applied:</b> {html.escape(str(exc))}</span>"
             return False
         self._set(weights)
         return True
@@ -132,14 +125,10 @@ class RewardWeightsWidget:
         self.equation.value = (
             rf"$$r_t = {w.w1:g}\,Y\,[\text{{harvest at }} t] - {w.w2:g}\,N_t - {w.w3:g}\,W_t - {w.w4:g}\,L_t$$"
             f"<small>Y grain yield (kg/ha), N<sub>t</sub> nitrogen (kg N/ha), W<sub>t</sub> irrigation (mm), "
-            f"L<sub>t</sub> nitrate leached (kg N/ha){_escape(note)}</small>"
+            f"L<sub>t</sub> nitrate leached (kg N/ha){html.escape(note)}</small>"
         )
 
     def _ipython_display_(self):
         from IPython.display import display
 
         display(self.widget)
-
-
-def _escape(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

@@ -1,6 +1,7 @@
 """SeasonStepper: walk through one maize season day by day and see what the agent sees and decides.
 
-Controls: site, weather, seed and policy (a baseline, any agent passed in ``agents``, or manual); buttons
+Controls: site, weather, seed and policy (any agent passed in ``agents``, or a name from
+``lmag_core.catalog.policy_names()``: the baselines and manual); buttons
 Step, Step 7 days, Run to harvest and Reset; a day slider to look back over the season so far; N and
 irrigation dropdowns to override the policy for the day.
 
@@ -9,7 +10,8 @@ Panels for the viewed day: the state in physical units; the descriptive sentence
 action taken (○) when the policy has Q-values; the action; growth plots; the reward so far under the weights
 chosen in the embedded RewardWeightsWidget.
 
-All stepping is done by :class:`lmag_core.season.Season`; handlers are plain methods (``on_step``,
+All stepping is done by :class:`lmag_core.season.Season`, which loads each policy with
+``lmag_core.catalog.load_policy``; handlers are plain methods (``on_step``,
 ``on_step_week``, ``on_run``, ``on_reset``, ``on_view_day``) so tests and notebooks can drive the widget.
 """
 
@@ -22,10 +24,13 @@ from typing import Any
 import ipywidgets as W
 import numpy as np
 
-from lmag_core import LmagError, available_baselines, available_sites, get_site, variable
+from lmag_core import LmagError, available_sites, get_site, variable
 from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS
-from lmag_core.season import MANUAL, Decision, Season
-from lmag_core.variables import STATE_VARIABLES, flat_names
+from lmag_core.catalog import policy_names
+from lmag_core.policy import MANUAL, Decision
+from lmag_core.rewards import PRESET_DESCRIPTIONS, PRESETS
+from lmag_core.season import Season
+from lmag_core.variables import STATE_VARIABLES
 
 from . import plots
 from .reward_weights import RewardWeightsWidget
@@ -45,8 +50,8 @@ def _text_module():
 class SeasonStepper:
     """A day-by-day season viewer; see the module docstring.
 
-    ``agents`` maps a label to a policy (anything ``lmag_core.season.as_policy`` accepts, e.g. an agent with
-    ``q_values(obs)``); ``policy`` picks the initial one by label or baseline name.
+    ``agents`` maps a label to a policy (anything ``lmag_core.catalog.load_policy`` accepts: a policy object,
+    an agent or run folder); ``policy`` picks the initial one by label or policy name.
     """
 
     def __init__(self, site: str = "florida", weather: str | None = None, seed: int = 0,
@@ -58,7 +63,7 @@ class SeasonStepper:
         self.weather = W.Dropdown(options=list(site_info.weather_modes), value=weather or site_info.default_weather,
                                   description="Weather")
         self.seed = W.BoundedIntText(value=seed, min=0, max=2**31 - 1, description="Seed", layout=W.Layout(width="180px"))
-        self.policy = W.Dropdown(options=[*self.agents, *available_baselines(), MANUAL], value=policy,
+        self.policy = W.Dropdown(options=[*self.agents, *policy_names()], value=policy,
                                  description="Policy")
         self.site.observe(lambda change: self._on_site(change["new"]), names="value")
         self.policy.observe(lambda change: self.on_policy(), names="value")
@@ -228,7 +233,7 @@ class SeasonStepper:
         ids = compact.encode_ids(obs)
         integers = compact.encode(obs).split()
         tokens = compact.tokenizer.convert_ids_to_tokens([int(i) for i in ids])
-        names = ["[CLS]", *flat_names(len(np.atleast_1d(obs["sw"])), STATE_VARIABLES), "[SEP]"]
+        names = ["[CLS]", *compact.normaliser.flat_names, "[SEP]"]  # the encoder's values, in its order
         cells = "".join(
             f"<td title='{html.escape(n)}'><b>{html.escape(t)}</b><br><small>{i}</small><br><small>{html.escape(n)}</small></td>"
             for n, t, i in zip(names, tokens, ids, strict=True)
@@ -242,7 +247,8 @@ class SeasonStepper:
         weights = self.reward_weights.weights
         total = self.season.cumulative_reward(weights)
         summary = self.season.summary()
-        presets = " · ".join(f"{k} {summary[k]:,.1f}" for k in ("RF1", "RF2", "RF3", "RF4", "RF5"))
+        presets = " · ".join(f"<span title='{html.escape(PRESET_DESCRIPTIONS.get(k, ''))}'>{k} {summary[k]:,.1f}</span>"
+                             for k in PRESETS)
         yield_text = "" if np.isnan(summary["yield_kg_ha"]) else f", yield <b>{summary['yield_kg_ha']:,.0f}</b> kg/ha"
         self.reward.value = (
             f"Reward so far under the chosen weights: <b class='lmag-reward'>{total:,.2f}</b><br>"
@@ -285,7 +291,7 @@ def _state_table(obs) -> str:
         var = variable(name)
         value = np.asarray(obs[name])
         shown = ", ".join(f"{x:.3f}" for x in value) if value.ndim else f"{float(value):,.3f}".rstrip("0").rstrip(".")
-        unit = "" if var.unit in ("-", "code") else var.unit
+        unit = var.display_unit
         rows.append(f"<tr><td title='{html.escape(var.description)}'><code>{name}</code></td>"
                     f"<td style='text-align:right'>{shown}</td><td>{html.escape(unit)}</td></tr>")
     return f"<table style='font-size:12px'><tr><th>variable</th><th>value</th><th>unit</th></tr>{''.join(rows)}</table>"

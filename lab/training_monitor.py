@@ -1,17 +1,16 @@
 """TrainingMonitor: the cumulative reward per episode (the paper's Figure 2), ε and yield, live from a run's log.
 
-The monitor reads a run's per-episode log (JSON lines or CSV, as ``lmag_core.training`` writes it) and
-redraws whenever it grows. Start runs training in a background thread, so the kernel stays free; Stop asks
-the run to stop after the current episode; Open shows the log of an existing run.
+The monitor reads a run's ``episodes.jsonl`` with ``lmag_core.runs.read_log`` (complete lines only, so a line
+being written is skipped) and redraws whenever it grows. Start runs training in a background thread, so the
+kernel stays free; Stop asks the run to stop; Open shows the log of an existing run.
 
-Training itself is a callable ``trainer(run_dir, should_stop) -> Any`` (see :func:`lmag_trainer`, which
-runs ``lmag_core.training`` in a child process); any callable with that signature works, e.g. in a test.
+Training itself is a callable ``trainer(run_dir, should_stop) -> Any`` (see :func:`lmag_trainer`, which runs
+the ``lmag train`` command in a child process); any callable with that signature works, e.g. in a test.
 """
 
 from __future__ import annotations
 
 import html
-import json
 import subprocess
 import sys
 import tempfile
@@ -24,70 +23,32 @@ from typing import Any
 import ipywidgets as W
 import pandas as pd
 
+from lmag_core import runs
+
 from . import plots
-
-EPISODE_LOG = "episodes.jsonl"  # lmag_core.training's per-episode log in a run folder
-
-# Column names the monitor plots, and the names a log may use for them.
-COLUMN_ALIASES = {
-    "episode": ("episode", "ep", "episode_index"),
-    "return": ("return", "episode_return", "cumulative_reward", "reward", "total_reward"),
-    "epsilon": ("epsilon", "eps", "exploration"),
-    "yield_kg_ha": ("yield_kg_ha", "grain_yield_kg_ha", "yield"),
-}
 
 Trainer = Callable[[Path, Callable[[], bool]], Any]
 
 
-def read_log(path: str | Path) -> pd.DataFrame:
-    """A run's per-episode log as a table with (at least) the columns episode, return, epsilon, yield_kg_ha.
-
-    A missing or still empty file gives an empty table; a half-written last line is skipped.
-    """
-    path = Path(path)
-    if path.is_dir() or not path.suffix:  # a run folder (perhaps not yet created): its episode log
-        path = path / EPISODE_LOG
-    if not path.is_file() or path.stat().st_size == 0:
-        return _normalise(pd.DataFrame())
-    if path.suffix == ".csv":
-        try:
-            frame = pd.read_csv(path)
-        except pd.errors.EmptyDataError:
-            frame = pd.DataFrame()
-    else:
-        rows = []
-        for line in path.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue  # the line being written right now
-        frame = pd.json_normalize(rows) if rows else pd.DataFrame()
-    return _normalise(frame)
-
-
-def _normalise(frame: pd.DataFrame) -> pd.DataFrame:
-    frame = frame.copy()
-    for column, aliases in COLUMN_ALIASES.items():
+def _log_frame(path: str | Path | None) -> pd.DataFrame:
+    """The rows of a run's episode log as a table; the plotted columns are there even while it is empty."""
+    frame = pd.json_normalize(runs.read_log(path)) if path is not None else pd.DataFrame()
+    for column in plots.TRAINING_COLUMNS:
         if column not in frame:
-            source = next((a for a in aliases if a in frame), None)
-            if source is None:
-                source = next((c for c in frame.columns if c.split("/")[-1] in aliases), None)  # e.g. charts/epsilon
-            frame[column] = frame[source] if source is not None else pd.Series(dtype=float)
-    if frame["episode"].isna().all() and len(frame):
-        frame["episode"] = range(1, len(frame) + 1)
+            frame[column] = pd.Series(dtype=float)
     return frame
 
 
-_TRAIN_SCRIPT = (
-    "import sys; from pathlib import Path; from lmag_core.agents.dqn import DQNConfig; "
-    "from lmag_core.training import train; c = DQNConfig.from_json(sys.argv[1]); run = Path(sys.argv[2]); "
-    "train(resume=run, episodes=c.episodes, progress=False) if (run / 'config.json').is_file() "
-    "else train(c, run, progress=False)"
-)
+def _train_command(config: Any, run_dir: str | Path, config_file: str | Path) -> list[str]:
+    """``lmag train`` into ``run_dir``: ``--resume`` if it holds a run, else a new run of ``config`` (via ``config_file``)."""
+    lmag = [sys.executable, "-m", "lmag_core.cli", "train"]
+    if runs.is_run_folder(run_dir):
+        return [*lmag, "--resume", str(run_dir), "--episodes", str(config.episodes), "--no-progress"]
+    return [*lmag, "--config", str(config.to_json(config_file)), "--out", str(run_dir), "--no-progress"]
 
 
 def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
-    """A trainer running ``lmag_core.training.train`` on ``config`` (a DQNConfig; ``overrides`` replace fields).
+    """A trainer running ``lmag train`` on ``config`` (a DQNConfig; ``overrides`` replace fields).
 
     Training runs in a child Python process (started and watched from the monitor's thread), so the kernel
     stays responsive and Stop ends it at once: the run's checkpoints are written atomically, so a stopped run
@@ -101,20 +62,21 @@ def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
 
     def run(run_dir: Path, should_stop: Callable[[], bool]) -> Path:
         run_dir = Path(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory() as tmp:
-            config_path = config.to_json(Path(tmp) / "config.json")
-            proc = subprocess.Popen([sys.executable, "-c", _TRAIN_SCRIPT, str(config_path), str(run_dir)],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            while proc.poll() is None:
-                if should_stop():
-                    proc.terminate()
-                    proc.wait(timeout=30)
-                    return run_dir
-                time.sleep(0.2)
-            stderr = proc.stderr.read() if proc.stderr else ""
+            command = _train_command(config, run_dir, Path(tmp) / "config.json")
+            # stderr to a file, not a pipe: a pipe nobody reads until the end can fill up and block the child.
+            with (Path(tmp) / "stderr.txt").open("w+") as stderr:
+                proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+                while proc.poll() is None:
+                    if should_stop():
+                        proc.terminate()
+                        proc.wait(timeout=30)
+                        return run_dir
+                    time.sleep(0.2)
+                stderr.seek(0)
+                last_lines = stderr.read().strip().splitlines()[-1:]
         if proc.returncode != 0:
-            raise RuntimeError(f"training exited with status {proc.returncode}: {stderr.strip().splitlines()[-1:]}")
+            raise RuntimeError(f"training exited with status {proc.returncode}: {last_lines}")
         return run_dir
 
     return run
@@ -123,7 +85,7 @@ def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
 class TrainingMonitor:
     """Live training curves; see the module docstring.
 
-    ``run``: the run folder (or a log file) to show and, with ``trainer``, to train into; ``trainer``: what
+    ``run``: the run folder (or its episodes.jsonl) to show and, with ``trainer``, to train into; ``trainer``: what
     Start runs (None: Start is disabled and the monitor only reads logs). ``poll_s``: seconds between redraws.
     """
 
@@ -131,14 +93,14 @@ class TrainingMonitor:
         self.trainer = trainer
         self.poll_s = float(poll_s)
         self.log_path: Path | None = Path(run) if run else None
-        self.log = read_log(self.log_path) if self.log_path else _normalise(pd.DataFrame())
+        self.log = _log_frame(self.log_path)
         self.result: Any = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._poller: threading.Thread | None = None
 
-        self.path_text = W.Text(value=str(self.log_path or ""), placeholder="runs/<run folder> or a log .jsonl/.csv",
+        self.path_text = W.Text(value=str(self.log_path or ""), placeholder="runs/<run folder> or its episodes.jsonl",
                                 description="Run", layout=W.Layout(width="460px"))
         self.open_button = W.Button(description="Open", icon="folder-open")
         self.start_button = W.Button(description="Start", icon="play", button_style="success",
@@ -206,7 +168,7 @@ class TrainingMonitor:
     def refresh(self) -> pd.DataFrame:
         """Re-read the log and redraw."""
         if self.log_path is not None:
-            self.log = read_log(self.log_path)
+            self.log = _log_frame(self.log_path)
         plots.update_training(self.figure, self.log)
         if not self.running:
             self._show_status()
@@ -223,11 +185,11 @@ class TrainingMonitor:
         seen = -1
         while True:
             alive = self.running
-            log_file = self.log_path if self.log_path.suffix else self.log_path / EPISODE_LOG
+            log_file = runs.log_path(self.log_path)
             size = log_file.stat().st_size if log_file.is_file() else 0
             if size != seen:
                 seen = size
-                self.log = read_log(self.log_path)
+                self.log = _log_frame(self.log_path)
                 plots.update_training(self.figure, self.log)
                 self.status.value = f"Training… {len(self.log)} episodes logged"
             if not alive:

@@ -43,6 +43,7 @@ METRIC_LABELS = {
     "n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
     "leaching_kg_ha": "N leaching (kg/ha)", "return": "Return",
 }
+LOWER_IS_BETTER = ("n_kg_ha", "irrigation_mm", "leaching_kg_ha")  # inputs and losses; for the rest, higher
 DISTRIBUTIONS = ("uniform", "gaussian")
 
 # The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.

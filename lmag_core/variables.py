@@ -48,6 +48,11 @@ class Variable:
     in_state: bool = True  # part of the paper's 'all'-mode state (the 25 values for Florida)
 
     @property
+    def display_unit(self) -> str:
+        """The unit as shown after a number: empty for dimensionless values and codes."""
+        return "" if self.unit in ("-", "code") else self.unit
+
+    @property
     def resolution(self) -> float:
         """Physical size of one normalised step (``(high - low) / 300``)."""
         return (self.high - self.low) / NORMALISED_MAX

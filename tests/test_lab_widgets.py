@@ -13,8 +13,9 @@ import pytest
 
 from lab import PolicyComparison, RewardWeightsWidget, SeasonStepper, TrainingMonitor
 from lab.plots import q_grid
-from lab.training_monitor import lmag_trainer, read_log
+from lab.training_monitor import lmag_trainer
 from lmag_core import PRESETS, RewardWeights
+from lmag_core.runs import read_log
 from lmag_core.season import untrained_agent
 
 
@@ -185,7 +186,7 @@ def test_monitor_start_stop_in_a_background_thread(tmp_path):
     assert m.running and m.start_button.disabled and not m.stop_button.disabled
     assert threading.current_thread() is threading.main_thread()  # the caller is free meanwhile
     deadline = time.time() + 10
-    while read_log(tmp_path / "run").shape[0] < 3 and time.time() < deadline:
+    while len(read_log(tmp_path / "run")) < 3 and time.time() < deadline:
         time.sleep(0.05)
     m.on_stop()
     assert m.wait(10)
@@ -213,7 +214,7 @@ def test_monitor_trains_with_lmag_core_and_stops(tmp_path):
     m = TrainingMonitor(tmp_path / "run", trainer=lmag_trainer(config), poll_s=0.2)
     m.on_start()
     deadline = time.time() + 120
-    while m.running and read_log(m.log_path).shape[0] < 2 and time.time() < deadline:
+    while m.running and len(read_log(m.log_path)) < 2 and time.time() < deadline:
         time.sleep(0.2)
     m.on_stop()
     assert m.wait(60) and m.error is None

@@ -141,7 +141,7 @@ class DescriptiveEncoder(Encoder):
                     sentences.append(f"{subject} is {int(value)}.")
                 else:
                     number = f"{value:.{decimals(name)}f}"
-                    unit = "" if var.unit in ("-", "code") else f" {var.unit}"
+                    unit = f" {var.display_unit}" if var.display_unit else ""
                     sentences.append(f"{subject} is {number}{unit}.")
         return " ".join(sentences)
 
