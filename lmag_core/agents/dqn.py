@@ -162,7 +162,8 @@ class DQN:
             else:
                 next_value = next_q.max(dim=1).values
             rewards = samples.rewards * c.reward_scale
-            return rewards + c.gamma**samples.horizons * next_value * (1.0 - samples.dones)
+            discount = c.gamma if samples.horizons is None else c.gamma**samples.horizons  # n-step: γ^n
+            return rewards + discount * next_value * (1.0 - samples.dones)
 
     def update(self, samples: ReplaySamples) -> dict[str, float]:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""

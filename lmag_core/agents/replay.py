@@ -19,7 +19,7 @@ class ReplaySamples(NamedTuple):
     next_observations: torch.Tensor  # (B, state_size)
     rewards: torch.Tensor  # (B,) float32
     dones: torch.Tensor  # (B,) float32: 1 where next_observations is terminal (no bootstrap)
-    horizons: torch.Tensor  # (B,) float32: environment steps from observations to next_observations (n-step)
+    horizons: torch.Tensor | None = None  # (B,) float32: env steps from observations to next_observations; None: 1
 
 
 class ReplayBuffer:

@@ -1,0 +1,163 @@
+"""Learning curves of the lab recipe: greedy return against wall-clock minutes and seasons (the paper's Figure 2).
+
+For each cell of ``CELLS`` (agent × site × seed) this trains with ``DQNConfig.for_agent(agent, "lab")`` on two
+environment workers, evaluates greedily on the site's fixed weather every ``eval_every`` seasons, and stops a
+run when its greedy return reaches 90 % of the best-schedule reference or when its time budget is spent.
+Run folders live under ``runs/learning_curves/`` and an unfinished run is resumed, so the benchmark can be
+spread over several sittings; each finished run leaves ``done.json`` there.
+
+Writes ``results/learning_curves/curves.csv`` (one row per greedy evaluation), ``summary.csv`` and
+``figure2.png`` (return vs minutes, with the baseline and the best-schedule reference as lines), and prints,
+per agent and site, the median minutes and seasons to beat the baseline and to reach 90 % of the reference.
+
+    python benchmarks/learning_curves.py                       # every cell, default budgets
+    python benchmarks/learning_curves.py --only mlp --sites florida-1982 --budget-scale 0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from lmag_core import runs
+from lmag_core.agents.dqn import DQNConfig
+from lmag_core.baselines import make_baseline
+from lmag_core.dssat.sites import get_site
+from lmag_core.evaluation import evaluate
+from lmag_core.training import train
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "runs" / "learning_curves"
+RESULTS = ROOT / "results" / "learning_curves"
+REWARD = "RF1"
+FRACTION = 0.9  # a run stops at this share of the best-schedule return
+# Best open-loop schedules found by a black-box search (~6,000 whole-season evaluations on the 25-action
+# grid, fixed weather, RF1): the reference the targets are stated against (issue "Agents that learn").
+BEST_SCHEDULE = {"florida-1982": 1571.5, "zaragoza-1995": 1208.6}
+# agent -> (seeds per site, time budget in minutes); the LM agent reads compact text with frozen MiniLM.
+AGENTS = {"mlp": ({"florida-1982": 3, "zaragoza-1995": 1}, 20.0), "lm": ({"florida-1982": 2, "zaragoza-1995": 1}, 60.0)}
+
+
+def baseline_return(site: str) -> float:
+    name = get_site(site).baseline
+    return float(evaluate(make_baseline(name), site=site, reward=REWARD).summary.loc["mean", "return"])
+
+
+def run_cell(agent: str, site: str, seed: int, budget_min: float, target: float) -> Path:
+    """Train (or resume) one cell until it reaches ``target`` or spends ``budget_min``; returns its run folder."""
+    run_dir = RUNS / f"{site}__{agent}__{seed}"
+    if (run_dir / "done.json").is_file():
+        return run_dir
+    reason = {"stopped": "budget"}
+
+    def stop(event: str, row: dict) -> bool:
+        if event == "evaluation" and row["return"] >= target:
+            reason["stopped"] = "target"
+            return True
+        return row["elapsed_s"] >= 60 * budget_min
+
+    if runs.is_run_folder(run_dir):
+        train(resume=run_dir, progress=False, callback=stop)
+    else:
+        config = DQNConfig.for_agent(agent, "lab", site=site, reward=REWARD, seed=seed, n_envs=2,
+                                     episodes=100_000, checkpoint_every=10, torch_threads=1)
+        train(config, run_dir, progress=False, callback=stop)
+    runs.write_atomic(run_dir / "done.json", json.dumps(reason) + "\n")
+    return run_dir
+
+
+def first(curve: pd.DataFrame, threshold: float) -> tuple[float, float]:
+    """Minutes and seasons at the first greedy evaluation at or above ``threshold`` (NaN if never)."""
+    hit = curve[curve["return"] >= threshold]
+    if hit.empty:
+        return float("nan"), float("nan")
+    return float(hit["minutes"].iloc[0]), float(hit["seasons"].iloc[0])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--only", choices=list(AGENTS), help="one agent only")
+    p.add_argument("--sites", nargs="+", default=list(BEST_SCHEDULE), choices=list(BEST_SCHEDULE))
+    p.add_argument("--budget-scale", type=float, default=1.0, help="multiply every time budget (default 1)")
+    p.add_argument("--no-train", action="store_true", help="only summarise the runs there are")
+    args = p.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    references = {site: {"baseline": baseline_return(site), "best_schedule": BEST_SCHEDULE[site]}
+                  for site in args.sites}
+    curves, rows = [], []
+    for agent, (seeds, budget) in AGENTS.items():
+        if args.only and agent != args.only:
+            continue
+        for site in args.sites:
+            target = FRACTION * references[site]["best_schedule"]
+            for seed in range(seeds[site]):
+                run_dir = RUNS / f"{site}__{agent}__{seed}"
+                if not args.no_train:
+                    start = time.time()
+                    run_cell(agent, site, seed, budget * args.budget_scale, target)
+                    print(f"{site} {agent} seed {seed}: {time.time() - start:.0f} s this sitting", flush=True)
+                evaluations = runs.read_log(run_dir, runs.EVAL_LOG)
+                if not evaluations:
+                    continue
+                curve = pd.DataFrame(evaluations)
+                curve = curve.assign(agent=agent, site=site, seed=seed, minutes=curve["elapsed_s"] / 60,
+                                     seasons=curve["episodes_done"])
+                curves.append(curve[["agent", "site", "seed", "seasons", "minutes", "return", "n_kg_ha",
+                                     "irrigation_mm", "yield_kg_ha"]])
+                beat = first(curve, references[site]["baseline"])
+                near = first(curve, target)
+                rows.append({"agent": agent, "site": site, "seed": seed, "baseline": references[site]["baseline"],
+                             "target": target, "best_return": float(curve["return"].max()),
+                             "minutes_run": float(curve["minutes"].iloc[-1]), "seasons_run": int(curve["seasons"].iloc[-1]),
+                             "minutes_to_beat_baseline": beat[0], "seasons_to_beat_baseline": beat[1],
+                             "minutes_to_90pct": near[0], "seasons_to_90pct": near[1]})
+    if not rows:
+        print("no runs yet")
+        return
+    pd.concat(curves).to_csv(RESULTS / "curves.csv", index=False)
+    summary = pd.DataFrame(rows)
+    summary.to_csv(RESULTS / "summary.csv", index=False)
+    print(summary.to_string(index=False))
+    for (agent, site), group in summary.groupby(["agent", "site"]):
+        def median(column: str) -> float:  # a run that never got there counts as infinitely late
+            values = [v if v == v else float("inf") for v in group[column]]
+            return statistics.median(values)
+
+        print(f"{agent} {site}: median minutes to beat the baseline {median('minutes_to_beat_baseline'):.1f}, "
+              f"to 90% of the best schedule {median('minutes_to_90pct'):.1f}; median seasons "
+              f"{median('seasons_to_beat_baseline'):.0f} / {median('seasons_to_90pct'):.0f} "
+              f"(best greedy return {group['best_return'].max():.1f}; over {len(group)} seeds)")
+    plot(pd.concat(curves), references)
+
+
+def plot(curves: pd.DataFrame, references: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sites = list(references)
+    fig, axes = plt.subplots(1, len(sites), figsize=(6 * len(sites), 4.2), squeeze=False)
+    for ax, site in zip(axes[0], sites, strict=True):
+        for (agent, seed), curve in curves[curves["site"] == site].groupby(["agent", "seed"]):
+            ax.plot(curve["minutes"], curve["return"].clip(lower=-500), label=f"{agent} seed {seed}",
+                    color={"mlp": "tab:blue", "lm": "tab:red"}[agent], alpha=0.6 + 0.2 * (seed == 0))
+        ax.axhline(references[site]["baseline"], color="gray", ls="--", label=f"{get_site(site).baseline}")
+        ax.axhline(references[site]["best_schedule"], color="black", ls=":", label="best schedule (search)")
+        ax.axhline(FRACTION * references[site]["best_schedule"], color="black", ls="-", lw=0.5, label="90%")
+        ax.set(title=f"{site}, {REWARD}, greedy", xlabel="training minutes (2 workers, 2-core CPU)",
+               ylabel="return ($/ha; below -500 clipped)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "figure2.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()

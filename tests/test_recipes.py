@@ -1,0 +1,92 @@
+"""Training recipes as data, n-step transitions, batched acting, and a short run of the lab recipe that learns."""
+
+import numpy as np
+import pytest
+
+from lmag_core import DSSATMaizeEnv
+from lmag_core.agents.dqn import DQNConfig
+from lmag_core.agents.policy import make_agent, split_batch
+from lmag_core.agents.recipes import RECIPES
+from lmag_core.agents.replay import NStepWindow
+from lmag_core.catalog import load_policy
+from lmag_core.errors import ConfigError
+from lmag_core.evaluation import evaluate
+from lmag_core.training import random_actions, select_actions, train
+
+
+@pytest.mark.parametrize("agent", ["mlp", "lm"])
+@pytest.mark.parametrize("recipe", list(RECIPES))
+def test_recipe_round_trips_as_data(tmp_path, recipe, agent):
+    config = DQNConfig.for_agent(agent, recipe, site="florida", seed=4)
+    assert config.recipe == recipe and config.seed == 4
+    assert DQNConfig.from_json(config.to_json(tmp_path / "config.json")) == config
+    for key, value in {**RECIPES[recipe]["all"], **RECIPES[recipe][agent]}.items():
+        assert getattr(config, key) == (config.lm.replace(**value) if key == "lm" else value), key
+    with pytest.raises(ConfigError, match="unknown recipe 'fast'"):
+        DQNConfig.for_agent(agent, "fast")
+
+
+def test_paper_recipe_is_the_papers_reference_code():
+    assert DQNConfig.for_agent("lm", "paper") == DQNConfig()  # the defaults are the paper's LM values
+    mlp = DQNConfig.for_agent("mlp", "paper")
+    assert (mlp.batch_size, mlp.train_frequency, mlp.target_network_frequency, mlp.n_step) == (1024, 4, 120, 1)
+
+
+def test_nstep_window_folds_discounted_returns():
+    one = NStepWindow(1, 0.9)
+    assert one.push("s0", 1, 2.0, "s1", False, False) == [("s0", 1, 2.0, "s1", False, 1)]
+    window = NStepWindow(3, 0.5)
+    assert window.push("s0", 0, 1.0, "s1", False, False) == []
+    assert window.push("s1", 1, 2.0, "s2", False, False) == []
+    assert window.push("s2", 2, 4.0, "s3", False, False) == [("s0", 0, 1.0 + 0.5 * 2 + 0.25 * 4, "s3", False, 3)]
+    # at harvest every held step is folded up to the terminal observation, with its own horizon
+    assert window.push("s3", 3, 8.0, "end", True, True) == [
+        ("s1", 1, 2.0 + 0.5 * 4 + 0.25 * 8, "end", True, 3),
+        ("s2", 2, 4.0 + 0.5 * 8, "end", True, 2),
+        ("s3", 3, 8.0, "end", True, 1),
+    ]
+    assert not window.steps
+
+
+def test_sparse_exploration_applies_n_and_water_at_the_set_rates():
+    config = DQNConfig.for_agent("mlp", "lab")
+    actions = random_actions(np.random.default_rng(0), 20_000, config)
+    assert 0.07 < np.mean(actions % 5 > 0) < 0.09  # explore_n_prob 0.08
+    assert 0.28 < np.mean(actions // 5 > 0) < 0.32  # explore_w_prob 0.3
+    uniform = random_actions(np.random.default_rng(0), 20_000, DQNConfig.for_agent("mlp", "paper"))
+    assert 0.95 < np.mean(uniform > 0) < 0.97 and set(np.unique(uniform)) == set(range(25))
+
+
+@pytest.fixture(scope="module")
+def observations():
+    env = DSSATMaizeEnv(site="florida")
+    obs, _ = env.reset(seed=0)
+    out = [obs]
+    for a in (0, 7, 0, 24, 3, 0, 12, 5, 0):
+        obs, *_ = env.step(a)
+        out.append(obs)
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("agent", ["mlp", "lm"])
+def test_batched_acting_equals_one_at_a_time(observations, agent):
+    config = DQNConfig.for_agent(agent, "lab", site="florida", seed=1)
+    policy = make_agent(config, 9)
+    batch = {k: np.stack([o[k] for o in observations]) for k in observations[0]}  # as a vector env returns it
+    states = policy.preprocess_batch(split_batch(batch))
+    greedy = select_actions(policy, states, 0.0, np.random.default_rng(0), config)  # one forward for all
+    one_by_one = [policy.decide(o) for o in observations]
+    assert list(greedy) == [d.action for d in one_by_one]
+    assert np.allclose(policy.q_values_batch(states), np.stack([d.q_values for d in one_by_one]), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_lab_recipe_improves_the_greedy_return_of_an_untrained_agent(tmp_path):
+    """A short, seeded MLP run on the embedded site: its greedy season beats the untrained agent's."""
+    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=0, episodes=12, eval_every=0,
+                                 learning_starts=200, epsilon_decay_steps=900, buffer_size=5000)
+    before = evaluate(make_agent(config, 9), site="florida", seed=0, reward="RF1").summary.loc["mean", "return"]
+    run = train(config, tmp_path / "run", progress=False)
+    after = evaluate(load_policy(run, "latest"), site="florida", seed=0, reward="RF1").summary.loc["mean", "return"]
+    assert after > before + 100, (before, after)
