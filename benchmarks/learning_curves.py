@@ -126,9 +126,8 @@ def main() -> None:
     summary.to_csv(RESULTS / "summary.csv", index=False)
     print(summary.to_string(index=False))
     for (agent, site), group in summary.groupby(["agent", "site"]):
-        def median(column: str) -> float:  # a run that never got there counts as infinitely late
-            values = [v if v == v else float("inf") for v in group[column]]
-            return statistics.median(values)
+        def median(column: str, group: pd.DataFrame = group) -> float:  # never got there: infinitely late
+            return statistics.median(v if v == v else float("inf") for v in group[column])
 
         print(f"{agent} {site}: median minutes to beat the baseline {median('minutes_to_beat_baseline'):.1f}, "
               f"to 90% of the best schedule {median('minutes_to_90pct'):.1f}; median seasons "
