@@ -3,18 +3,21 @@
 import dataclasses
 import datetime as dt
 import os
+import warnings
 
 import numpy as np
 import pytest
 from conftest import needs_data
 
 from lmag_core import DSSATMaizeEnv
+from lmag_core.dssat.batch import BatchServer
 from lmag_core.dssat.executable import find_standard_data
 from lmag_core.dssat.filex import Management, write_filex
 from lmag_core.dssat.outputs import read_daily
-from lmag_core.dssat.runner import DSSATRunner, RunMode
+from lmag_core.dssat.runner import BATCH_FAILURES_TOLERATED, DSSATRunner, RunMode
 from lmag_core.dssat.sites import find_data_file
 from lmag_core.dssat.trimming import WeatherFile, summary_codes_first, trim_fertilizers
+from lmag_core.errors import DSSATRunError
 from lmag_core.variables import VARIABLES, Conversion
 
 
@@ -192,17 +195,40 @@ def test_batch_process_restarts_when_the_weather_seed_changes():
 
 
 @needs_data
-def test_a_broken_batch_process_falls_back_to_single_runs(season):
+def test_a_broken_batch_process_repeats_the_run_in_a_single_process_and_restarts(season):
     setup, m = season
     with DSSATRunner(setup.inputs, persistent=True) as batch, DSSATRunner(setup.inputs) as stock:
         run(batch, setup, m)
         server = batch._server
         os.close(server._fifo)  # the pipe to DSSAT breaks
         server._fifo = -1
-        with pytest.warns(RuntimeWarning, match="batch mode failed"):
+        with pytest.warns(RuntimeWarning, match="batch mode failed.*repeated in a single process"):
             fallback = run(batch, setup, m)
-        assert not batch.persistent and server.proc.poll() is not None
+        assert batch.persistent and batch.batch_failures == 1 and server.proc.poll() is not None
         assert_same(fallback, run(stock, setup, m))
+        assert_same(run(batch, setup, m), fallback)  # in a new batch process
+        assert batch._server is not server and batch._server.alive and batch.batch_failures == 0
+
+
+@needs_data
+def test_a_batch_process_that_keeps_failing_is_given_up(season, monkeypatch):
+    setup, m = season
+
+    def fails(self, filex_name, treatment=1):
+        raise DSSATRunError(self._died("DSSAT batch process exited"))
+
+    monkeypatch.setattr(BatchServer, "run", fails)
+    with DSSATRunner(setup.inputs, persistent=True) as batch, DSSATRunner(setup.inputs) as stock:
+        expected = run(stock, setup, m)
+        for failures in range(1, BATCH_FAILURES_TOLERATED + 1):
+            with pytest.warns(RuntimeWarning, match="batch mode failed") as said:
+                assert_same(run(batch, setup, m), expected)
+            assert batch.batch_failures == failures
+        assert "now starts one DSSAT process per run" in str(said[0].message)
+        assert batch.mode == RunMode(batch=False, trimmed=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert_same(run(batch, setup, m), expected)  # single processes, no batch attempt
 
 
 def test_a_killed_python_leaves_no_dssat_process_and_its_folder_is_swept(monkeypatch):

@@ -10,9 +10,13 @@ What batch mode does keep between seasons is the weather file, open and read onc
 change weather inputs while a server lives (``DSSATRunner`` restarts it for a new season setting).
 
 A season is done when DSSAT prints its summary line (``  n MZ  1 ...``); DSSAT's preconnected units are
-made unbuffered so that line arrives at once. A server that dies, times out or prints an error raises
-``DSSATRunError``; it is never left running: ``close``, at interpreter exit, and on Linux the kernel kills
-it when our process dies any other way (``PR_SET_PDEATHSIG``).
+made unbuffered so that line arrives at once. DSSAT prints the run and treatment numbers modulo 1000
+(``I3``, ``MOD(RUN,1000)``): the 1000th run of a server prints ``  0 MZ   1``. A season that ends without
+the summary expected is seen at once on Linux, where ``/proc`` shows DSSAT blocked reading its (empty)
+run list: it waits for the next run, nothing more will come for this one. A server that dies, times out,
+prints an error or waits without a summary raises ``DSSATRunError``; it is never left running: ``close``,
+at interpreter exit, and on Linux the kernel kills it when our process dies any other way
+(``PR_SET_PDEATHSIG``).
 """
 
 from __future__ import annotations
@@ -20,11 +24,16 @@ from __future__ import annotations
 import atexit
 import ctypes
 import ctypes.util
+import fcntl
 import os
+import platform
 import re
 import select
 import signal
+import stat
+import struct
 import subprocess
+import termios
 import time
 from pathlib import Path
 
@@ -36,6 +45,10 @@ HEADER = (
     "TRTNO     RP     SQ     OP     CO\n"
 )
 MAX_PATH = 92  # width of the FILEX column of a DSSAT batch file
+NUMBERS_MOD = 1000  # DSSAT's summary line prints MOD(RUN,1000) and MOD(TRTNUM,1000) (format I3, I4)
+POLL_S = 0.05  # output silent this long: look whether DSSAT waits for input
+# System call numbers of read and readv, as /proc/<pid>/syscall shows them (other machines: any call).
+_READ_CALLS = {"x86_64": {0, 19}, "aarch64": {63, 65}}.get(platform.machine())
 _LIVE: set[subprocess.Popen] = set()
 _OWNER = {}  # Popen -> pid of the process that started it (a forked child must not kill its parent's)
 
@@ -111,19 +124,53 @@ class BatchServer:
             os.write(self._fifo, f"{path:<{MAX_PATH}}{treatment:>7}{1:>7}{0:>7}{1:>7}{0:>7}\n".encode())
         except OSError:
             raise DSSATRunError(self._died("DSSAT batch process is gone")) from None
-        done = re.compile(rb"^\s*%d\s+[A-Z]{2}\s+%d\s" % (self.runs, treatment), re.MULTILINE)
+        done = re.compile(
+            rb"^\s*%d\s+[A-Z]{2}\s+%d\s" % (self.runs % NUMBERS_MOD, treatment % NUMBERS_MOD), re.MULTILINE
+        )
         deadline = time.monotonic() + self.timeout_s
         while not done.search(self._stdout):
             if b"terminated" in self._stdout.lower():
                 raise DSSATRunError(self._died("DSSAT failed"))
-            ready, _, _ = select.select([self.proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-            if not ready:
+            left = deadline - time.monotonic()
+            if left <= 0:
                 raise DSSATRunError(self._died(f"DSSAT did not finish within {self.timeout_s:.0f} s"))
-            chunk = os.read(self.proc.stdout.fileno(), 65536)
-            if not chunk:
-                raise DSSATRunError(self._died("DSSAT batch process exited"))
-            self._stdout += chunk
+            if select.select([self.proc.stdout], [], [], min(POLL_S, left))[0]:
+                self._read()
+                continue
+            waiting = self._waiting_for_input()
+            if waiting is not None:  # it printed all it will for this run: read that, then decide
+                while select.select([self.proc.stdout], [], [], 0)[0]:
+                    self._read()
+                if not done.search(self._stdout):
+                    raise DSSATRunError(self._died(f"DSSAT {waiting} without this run's summary line"))
         return self._stdout.decode(errors="replace")
+
+    def _read(self) -> None:
+        chunk = os.read(self.proc.stdout.fileno(), 65536)
+        if not chunk:
+            raise DSSATRunError(self._died("DSSAT batch process exited"))
+        self._stdout += chunk
+
+    def _waiting_for_input(self) -> str | None:
+        """What DSSAT waits for when it is blocked reading input that is not there, else None.
+
+        Blocked reading its run list after it has taken our line, DSSAT waits for the next run; blocked
+        reading another pipe, it waits forever (stdin is /dev/null: a prompt for <ENTER> ends the process).
+        Linux ``/proc`` only (elsewhere, or unreadable: None).
+        """
+        try:
+            call = Path(f"/proc/{self.proc.pid}/syscall").read_text().split()  # "running" unless blocked
+            if len(call) < 2 or not call[0].isdigit() or (_READ_CALLS and int(call[0]) not in _READ_CALLS):
+                return None
+            source = f"/proc/{self.proc.pid}/fd/{int(call[1], 16)}"
+            info = os.stat(source)
+            if not os.path.samestat(info, os.fstat(self._fifo)):  # a file's read only waits for the disk
+                is_pipe = stat.S_ISFIFO(info.st_mode) or stat.S_ISSOCK(info.st_mode)
+                return f"waits for input from {os.readlink(source)}" if is_pipe else None
+            unread = struct.unpack("i", fcntl.ioctl(self._fifo, termios.FIONREAD, b"\0" * 4))[0]
+            return None if unread else "waits for its next run"  # unread: it is about to take the line
+        except (OSError, ValueError):
+            return None
 
     def _died(self, what: str) -> str:
         self.close()

@@ -24,6 +24,7 @@ from .workdirs import WEATHER_DIR, new_folder, remove_folder, write_profile
 
 FILEX_NAME = "LMAG0001.MZX"
 WEATHER_MARGIN_DAYS = 2  # weather rows kept beyond a run's last day
+BATCH_FAILURES_TOLERATED = 3  # runs in a row that fail in the batch process alone before it is given up
 # The FileX lines that fix a season's weather (start, RSEED, weather method): a batch server reads the
 # weather once, so it is restarted when they change.
 _WEATHER_KEY = re.compile(r"^ 1 (?:GE|ME) .*$", re.MULTILINE)
@@ -35,8 +36,10 @@ class RunMode:
     ``trimmed`` on trimmed copies of the input files (else DSSAT's stock files).
 
     Both speed-ups give the outputs of a single process on the stock files, which therefore decides
-    whenever a run fails: the run is repeated in :meth:`fallback` until it succeeds or no mode is left,
-    and the runner keeps the last mode it tried (a mode that failed once is not tried again).
+    whenever a run fails: the run is repeated in :meth:`fallback` until it succeeds or no mode is left.
+    Trimmed files that failed once are not tried again. A run that failed in the batch process alone is
+    repeated in a single process and the next run goes to a new batch process, unless that was the
+    ``BATCH_FAILURES_TOLERATED``-th such run in a row (then one process per run from then on).
     """
 
     batch: bool
@@ -70,8 +73,10 @@ class DSSATRunner:
     whole from the start (the process reads it once) and the process is restarted when the season's
     start, weather seed or weather method change.
 
-    Should a run fail, it is repeated in the next :class:`RunMode` (single process, then stock files);
-    when that succeeds the runner warns and stays in that mode.
+    Should a run fail, it is repeated in the next :class:`RunMode` (single process, then stock files)
+    and the runner warns when that succeeds. It stays on the stock files; it goes back to the batch
+    process (a new one) for the next run, unless the batch process failed alone on
+    ``BATCH_FAILURES_TOLERATED`` runs in a row.
     """
 
     def __init__(
@@ -91,6 +96,7 @@ class DSSATRunner:
         self.mode = RunMode(batch=persistent, trimmed=years is not None or bool(cultivars) or bool(fertilizers))
         self._server: BatchServer | None = None
         self._server_key: tuple | None = None
+        self.batch_failures = 0  # runs in a row that failed in the batch process and not in a single one
         self.fertilizers = tuple(fertilizers)
         self._weather: dict[str, WeatherFile] = {}  # trimmed mode: weather files written per run
         self._window: tuple | None = None  # the weather window now written
@@ -137,9 +143,9 @@ class DSSATRunner:
             self._use_data(stock)
         self.mode = mode
 
-    def _write_weather(self, start: dt.date, end: dt.date | None) -> None:
+    def _write_weather(self, start: dt.date, end: dt.date | None, batch: bool) -> None:
         """Weather files cut to the run's days (trimmed), to the season (trimmed, batch), or whole (stock)."""
-        if end is not None and not self.mode.batch:
+        if end is not None and not batch:
             end = end + dt.timedelta(WEATHER_MARGIN_DAYS)
         else:
             end = None  # a batch server reads the weather once: give it the whole season
@@ -170,27 +176,45 @@ class DSSATRunner:
         if self.mode.trimmed and self.fertilizers and not fertilizers_known(filex, self.fertilizers):
             self._set_mode(RunMode(batch=self.mode.batch, trimmed=False))  # the trimmed table lacks one
         warning = None  # about the last mode that failed, said once the run succeeds
+        attempt, batch_error = self.mode, None
         while True:
             try:
-                season = self._execute(filex, start, forced_end, treatment, reuse)
+                season = self._execute(filex, start, forced_end, treatment, reuse, batch=attempt.batch)
                 break
             except DSSATRunError as e:
-                fallback = self.mode.fallback()
+                fallback = attempt.fallback()
                 if fallback is None:
                     raise
-                warning = self._fallback_warning(e)
-                self._set_mode(fallback)
+                if attempt.batch:  # this run in a single process; the next run in a new batch process
+                    self._stop_server()
+                    batch_error = e
+                else:  # the trimmed files failed: the stock files from now on, and batch mode is not to blame
+                    warning, batch_error = self._trimmed_warning(), None
+                    self._set_mode(RunMode(batch=self.mode.batch, trimmed=False))
+                attempt = fallback
+        if attempt.batch:
+            self.batch_failures = 0
+        elif self.mode.batch and batch_error is not None:  # the batch process failed alone
+            self.batch_failures += 1
+            warning = self._batch_warning(batch_error)
+            if self.batch_failures >= BATCH_FAILURES_TOLERATED:
+                self._set_mode(RunMode(batch=False, trimmed=self.mode.trimmed))
         if warning is not None:
             warnings.warn(warning, RuntimeWarning, stacklevel=2)
         return season
 
-    def _fallback_warning(self, error: DSSATRunError) -> str:
-        """What the runner says when a run that failed in its present mode succeeds in the fallback."""
-        if self.mode.batch:
-            return (
-                f"DSSAT's batch mode failed ({str(error).splitlines()[0]}) where a single run did not; "
-                f"this runner ({self.folder}) now starts one DSSAT process per run (slower)."
-            )
+    def _batch_warning(self, error: DSSATRunError) -> str:
+        """What the runner says when a run that failed in the batch process succeeds in a single one."""
+        said = (
+            f"DSSAT's batch mode failed ({str(error).splitlines()[0]}) where a single run did not "
+            f"(runner {self.folder}; {self.batch_failures} in a row of {BATCH_FAILURES_TOLERATED} tolerated)"
+        )
+        if self.batch_failures >= BATCH_FAILURES_TOLERATED:
+            return f"{said}; this runner now starts one DSSAT process per run (slower)."
+        return f"{said}; that run was repeated in a single process, the next goes to a new batch process."
+
+    def _trimmed_warning(self) -> str:
+        """What the runner says when a run that failed on the trimmed files succeeds on the stock ones."""
         return (
             f"DSSAT failed on trimmed input files but not on the stock ones; this runner ({self.folder}) "
             "now uses the stock files (slower). Please report the site and schedule."
@@ -203,15 +227,16 @@ class DSSATRunner:
         forced_end: dt.date | None,
         treatment: int,
         reuse: tuple[SimulatedSeason, int] | None,
+        batch: bool,
     ) -> SimulatedSeason:
-        """One DSSAT execution in the present mode, no fallback."""
+        """One DSSAT execution on the present files, in the batch process or a single one; no fallback."""
         for path in self.folder.glob("*.OUT"):  # DSSAT appends to some files: start each run afresh
             path.unlink()
-        self._write_weather(start, forced_end)
+        self._write_weather(start, forced_end, batch)
         (self.folder / FILEX_NAME).write_text(filex)
         env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "DSSAT_HOME": f"{self._data}/"}
         self.runs += 1
-        if self.mode.batch:
+        if batch:
             self._batch_server(filex, env).run(FILEX_NAME, treatment)
             return parse_season(self.folder, start, forced_end, reuse)
         try:
