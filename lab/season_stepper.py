@@ -30,7 +30,7 @@ from lmag_core.catalog import policy_names
 from lmag_core.policy import MANUAL, Decision
 from lmag_core.rewards import PRESET_DESCRIPTIONS, PRESETS
 from lmag_core.season import Season
-from lmag_core.variables import STATE_VARIABLES
+from lmag_core.variables import STATE_VARIABLES, scalar
 
 from . import plots
 from .reward_weights import RewardWeightsWidget
@@ -289,8 +289,10 @@ def _state_table(obs) -> str:
     rows = []
     for name in STATE_VARIABLES + ("rain", "tleachd"):
         var = variable(name)
-        value = np.asarray(obs[name])
-        shown = ", ".join(f"{x:.3f}" for x in value) if value.ndim else f"{float(value):,.3f}".rstrip("0").rstrip(".")
+        if var.per_layer:
+            shown = ", ".join(f"{x:.3f}" for x in np.asarray(obs[name]))
+        else:
+            shown = f"{scalar(obs, name):,.3f}".rstrip("0").rstrip(".")
         unit = var.display_unit
         rows.append(f"<tr><td title='{html.escape(var.description)}'><code>{name}</code></td>"
                     f"<td style='text-align:right'>{shown}</td><td>{html.escape(unit)}</td></tr>")

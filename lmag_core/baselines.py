@@ -14,6 +14,7 @@ import operator
 from dataclasses import dataclass, field
 
 from .policy import Decision
+from .variables import scalar
 
 _OPS = {"<": operator.lt, "<=": operator.le, ">=": operator.ge, ">": operator.gt, "==": operator.eq, "!=": operator.ne}
 
@@ -63,9 +64,9 @@ BASELINES: dict[str, dict] = {
 
 
 def _value(var: str, obs: dict, next_day: bool) -> float:
-    x = float(obs[var])
+    x = scalar(obs, var)
     if var == "dap" and next_day:  # amounts apply on the next day: dap + 1 once the crop is sown
-        x = x + 1.0 if float(obs["istage"]) != 7.0 else 0.0
+        x = x + 1.0 if scalar(obs, "istage") != 7.0 else 0.0
     return x
 
 

@@ -63,8 +63,12 @@ obs, reward, terminated, truncated, info = env.step(7)   # 80 kg N/ha and 6 mm o
 ```
 
 ## Observation
-A `gymnasium.spaces.Dict` of float32 arrays: scalars are 0-d arrays, `sw` has one value per soil
-layer (Florida's Millhopper fine sand: 9 layers; Zaragoza: 7). Names follow Gym-DSSAT's `all` mode.
+A `gymnasium.spaces.Dict` of float32 1-D `Box`es: a scalar has shape `(1,)` (read it with
+`obs["dap"].item()` or `lmag_core.variables.scalar(obs, "dap")`), `sw` has one value per soil layer
+(Florida's Millhopper fine sand: 9 layers; Zaragoza: 7). Names follow Gym-DSSAT's `all` mode.
+That is what Stable-Baselines3's `MultiInputPolicy`, CleanRL and RLlib expect (tests/test_sb3.py runs SB3).
+`observation="vector"` gives one flat float32 `Box` instead, every variable in the table's order with
+`sw` expanded per layer; `env.observation_names` names its entries (`lmag_core.variables.flat_names`).
 The first 17 names are the paper's state (16 scalars + `sw`: 25 values in Florida); the rows marked
 *extra* are also observed and used by rewards, plots and partial encoders. Before planting, crop
 variables are 0 and the stress factors 1. The normaliser maps each variable affinely from its range
@@ -140,9 +144,14 @@ Much of a short run is still DSSAT's start-up, so each environment gives DSSAT t
 files it parses whole at every start: the CO2 history (only the season's years), the cultivar and
 fertilizer tables (only the rows used), the weather file (only the season's days), and
 DATA.CDE with the 27 codes the season summary looks up listed first. DSSAT uses the same values,
-so the outputs are identical (tests compare against runs on the stock files). If a run ever fails
-in the batch process, it is re-run in a single process; if it fails on the trimmed files, on the
-stock ones. A retry that succeeds warns, and the environment keeps the slower way from then on. `benchmarks/env_throughput.py` measures all this against re-running the whole season every day.
+so the outputs are identical (tests compare against runs on the stock files). If a run fails in the
+batch process (DSSAT numbers its 1000th run 0, and a season that ends without its summary line is
+noticed within 50 ms from DSSAT waiting for its run list), it is re-run in a single process and the
+next run goes to a new batch process; after three such failures in a row, one process per run from
+then on. If a run fails on the trimmed files, it is re-run on the stock ones, which the environment
+keeps. A retry that succeeds warns. `LMAG_TMP` names the folder for DSSAT's working folders (default:
+the system's temporary folder). `benchmarks/env_throughput.py` measures all this against re-running
+the whole season every day.
 """
 
 

@@ -18,9 +18,19 @@ from .baselines import make_baseline
 from .dssat.sites import get_site
 from .rewards import PRESETS, RewardWeights, as_weights
 from .simulator import SeasonSimulator
-from .variables import VARIABLES, observation_table
+from .variables import (
+    ALL_VARIABLES,
+    VARIABLES,
+    Variable,
+    flat_names,
+    flatten,
+    observation_table,
+    value_shape,
+    variable,
+)
 
 MODES = ("all", "fertilization", "irrigation")
+OBSERVATIONS = ("dict", "vector")  # the observation formats: a Dict of 1-D Boxes, or one flat Box
 
 
 def _from_simulator(name: str, doc: str) -> property:
@@ -42,7 +52,15 @@ class DSSATMaizeEnv(gym.Env):
     Amounts that would take the season's total past ``n_cap_kg_ha`` / ``irrigation_cap_mm`` are not applied.
 
     ## Observation Space
-    A dict of float32 arrays (scalars 0-d, ``sw`` one value per soil layer):
+    ``observation="dict"`` (default): a ``Dict`` of float32 1-D ``Box``es, one per variable below: shape
+    ``(1,)`` for a scalar (read one with ``obs["dap"].item()`` or ``lmag_core.variables.scalar(obs, "dap")``),
+    ``(n_layers,)`` for ``sw`` (one value per soil layer), as Stable-Baselines3's ``MultiInputPolicy``, CleanRL
+    and RLlib expect. ``observation="vector"``: one float32 ``Box`` of shape
+    ``(len(env.observation_names),)``, every variable in the order below with ``sw`` expanded per layer;
+    ``env.observation_names`` (``lmag_core.variables.flat_names(n_layers, ALL_VARIABLES)``) names its
+    entries (``cumsumfert, dap, ..., sw1..swN, swfac, ...``), e.g. for an ``MlpPolicy``. The bounds are
+    physical limits, wider than the normalisation ranges below; baselines and modes other than ``all``
+    read the dict whatever the format.
 
     {observations}
 
@@ -70,10 +88,13 @@ class DSSATMaizeEnv(gym.Env):
 
     ## Arguments
     site, weather, mode, reward, action_format, baseline, n_cap_kg_ha, irrigation_cap_mm,
-    start_offset_days, years, lookahead, timeout_s.
+    start_offset_days, years, lookahead, timeout_s, observation (``"dict"``, the default, or ``"vector"``:
+    see Observation Space), render_mode (``"ansi"`` or None).
 
     ## Version History
-    v0: first version, on DSSAT-CSM 4.8.2 (dssattools).
+    v0: first version, on DSSAT-CSM 4.8.2 (dssattools). Within v0 (lmag 0.1.0): scalar observations are
+    shape-(1,) Boxes, no longer 0-d ones (Stable-Baselines3's ``check_env`` warned of their shape and its
+    ``MultiInputPolicy`` failed on them); ``observation="vector"`` added. The values are unchanged.
     """
 
     metadata = {"render_modes": ["ansi"]}
@@ -92,6 +113,7 @@ class DSSATMaizeEnv(gym.Env):
         years: list[int] | None = None,
         lookahead: str = "adaptive",
         timeout_s: float = 60.0,
+        observation: str = "dict",
         render_mode: str | None = None,
     ):
         site_spec = get_site(site)
@@ -99,7 +121,9 @@ class DSSATMaizeEnv(gym.Env):
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         if action_format not in ("discrete", "dict"):
             raise ValueError(f"action_format must be 'discrete' or 'dict', not {action_format!r}")
-        self.mode, self.action_format = mode, action_format
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, not {observation!r}")
+        self.mode, self.action_format, self.observation_format = mode, action_format, observation
         self.weights = as_weights(reward)
         self.baseline_name = baseline or site_spec.baseline
         self.render_mode = render_mode
@@ -113,7 +137,15 @@ class DSSATMaizeEnv(gym.Env):
             irrigation_cap_mm=irrigation_cap_mm,
             timeout_s=timeout_s,
         )
-        self.observation_space = spaces.Dict({v.name: self._box(v) for v in VARIABLES})
+        # Names of the flat observation's entries, schema order, sw expanded (the order of "vector").
+        self.observation_names: tuple[str, ...] = flat_names(self.n_layers, ALL_VARIABLES)
+        boxes = {v.name: self._box(v) for v in VARIABLES}
+        if observation == "dict":
+            self.observation_space = spaces.Dict(boxes)
+        else:
+            low = np.concatenate([boxes[name].low for name in ALL_VARIABLES])
+            high = np.concatenate([boxes[name].high for name in ALL_VARIABLES])
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
         if action_format == "discrete":
             self.action_space = spaces.Discrete(act.N_ACTIONS)
         else:
@@ -125,11 +157,18 @@ class DSSATMaizeEnv(gym.Env):
             )
         self._baseline = None  # sets the input the agent does not control (modes other than "all")
 
-    def _box(self, v) -> spaces.Box:
+    def _box(self, v: Variable) -> spaces.Box:
         # Physical bounds, wider than the normalisation range (which clips, and counts clips).
         low = 0.0 if v.low >= 0 else v.low - (v.high - v.low)
         high = 10.0 * v.high
-        return spaces.Box(low, high, shape=(self.n_layers,) if v.per_layer else (), dtype=np.float32)
+        return spaces.Box(low, high, shape=value_shape(v.name, self.n_layers), dtype=np.float32)
+
+    def _observation(self) -> dict[str, np.ndarray] | np.ndarray:
+        """The current day's observation in this environment's format."""
+        obs = self.simulator.observation()
+        if self.observation_format == "vector":
+            return flatten(obs, ALL_VARIABLES, self.n_layers).astype(np.float32)
+        return obs
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -137,9 +176,10 @@ class DSSATMaizeEnv(gym.Env):
         self.simulator.reset(self.simulator.draw_setting(self.np_random))
         self._baseline = make_baseline(self.baseline_name) if self.mode != "all" else None
         rewards = {k: 0.0 for k in PRESETS}
-        return self.simulator.observation(), self._info(n=0.0, w=0.0, grain=0.0, leached=0.0, rewards=rewards)
+        return self._observation(), self._info(n=0.0, w=0.0, grain=0.0, leached=0.0, rewards=rewards)
 
     def _amounts(self, action, obs: dict) -> tuple[float, float]:
+        """The amounts of ``action``, the input the mode leaves to the baseline decided on ``obs`` (a dict)."""
         if self.action_format == "discrete":
             n, w = act.decode(action)
         else:
@@ -157,7 +197,7 @@ class DSSATMaizeEnv(gym.Env):
         rewards = {k: p.reward(grain, n, w, leached) for k, p in PRESETS.items()}
         reward = self.weights.reward(grain, n, w, leached)
         info = self._info(n=n, w=w, grain=grain, leached=leached, rewards=rewards)
-        return sim.observation(), float(reward), bool(sim.terminated), False, info
+        return self._observation(), float(reward), bool(sim.terminated), False, info
 
     def _info(self, *, n: float, w: float, grain: float, leached: float, rewards: dict) -> dict[str, Any]:
         sim = self.simulator
@@ -181,8 +221,10 @@ class DSSATMaizeEnv(gym.Env):
     def render(self):
         if self.render_mode != "ansi" or self.season is None:
             return None
-        obs = self.simulator.observation()
-        return f"{self.current_date} " + " ".join(f"{k}={np.round(v, 3).tolist()}" for k, v in obs.items())
+        shown = {k: np.round(v, 3).tolist() for k, v in self.simulator.observation().items()}
+        return f"{self.current_date} " + " ".join(
+            f"{k}={x if variable(k).per_layer else x[0]}" for k, x in shown.items()
+        )
 
     def close(self):
         self.simulator.close()

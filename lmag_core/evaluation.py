@@ -71,6 +71,8 @@ class ObservationNoise(gym.ObservationWrapper):
     def __init__(self, env: gym.Env, noise: Mapping[str, Mapping[str, float]], distribution: str = "uniform",
                  seed: int | None = None) -> None:
         super().__init__(env)
+        if not isinstance(env.observation_space, gym.spaces.Dict):
+            raise ValueError("ObservationNoise perturbs variables by name: it needs observation='dict'")
         if distribution not in DISTRIBUTIONS:
             raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, not {distribution!r}")
         for name, spec in noise.items():

@@ -30,6 +30,7 @@ from .env import DSSATMaizeEnv
 from .policy import MANUAL, Decision
 from .rewards import RewardWeights, as_weights
 from .totals import SeasonTotals
+from .variables import scalar, variable
 
 
 @dataclass
@@ -75,8 +76,8 @@ class Season:
         self.weights = as_weights(self.weights)
         if self.env is None:
             self.env = DSSATMaizeEnv(site=self.site, weather=self.weather, action_format="dict")
-        elif self.env.action_format != "dict":
-            raise ValueError("a Season needs an environment with action_format='dict'")
+        elif self.env.action_format != "dict" or self.env.observation_format != "dict":
+            raise ValueError("a Season needs an environment with action_format='dict' and observation='dict'")
         self._pending: Decision | None = None
         self.reset()
 
@@ -171,12 +172,12 @@ class Season:
         for r in self.history:
             row: dict[str, Any] = {"day": r.day, "date": r.date}
             for name, value in r.obs.items():
-                value = np.asarray(value)
-                if value.ndim:
+                if variable(name).per_layer:
+                    value = np.asarray(value)
                     row[f"{name}_mean"] = float(value.mean())
                     row.update({f"{name}{i + 1}": float(x) for i, x in enumerate(value)})
                 else:
-                    row[name] = float(value)
+                    row[name] = scalar(r.obs, name)
             total += r.reward(w) if r.day else 0.0
             row.update(n_kg_ha=r.n_kg_ha, irrigation_mm=r.irrigation_mm, leached_kg_ha=r.leached_kg_ha,
                        cumulative_n_kg_ha=r.cumulative_n_kg_ha, cumulative_irrigation_mm=r.cumulative_irrigation_mm,

@@ -135,6 +135,7 @@ VARIABLES: tuple[Variable, ...] = (
 BY_NAME: dict[str, Variable] = {v.name: v for v in VARIABLES}
 STATE_VARIABLES: tuple[str, ...] = tuple(v.name for v in VARIABLES if v.in_state)
 ALL_VARIABLES: tuple[str, ...] = tuple(v.name for v in VARIABLES)
+SCALAR_SHAPE = (1,)  # a scalar variable's observation: a 1-D array of one value (1-D Boxes suit SB3, RLlib)
 
 
 def variable(name: str) -> Variable:
@@ -143,6 +144,22 @@ def variable(name: str) -> Variable:
         return BY_NAME[name]
     except KeyError:
         raise KeyError(f"unknown observation variable {name!r}; known: {', '.join(ALL_VARIABLES)}") from None
+
+
+def value_shape(name: str, n_layers: int) -> tuple[int, ...]:
+    """Shape of ``name`` in an observation: one value per soil layer, or ``SCALAR_SHAPE``."""
+    return (n_layers,) if variable(name).per_layer else SCALAR_SHAPE
+
+
+def scalar(obs, name: str) -> float:
+    """The value of the scalar variable ``name`` in the observation dict ``obs``, as a float.
+
+    Reads a shape-(1,) array (what the environment returns), a 0-d array or a number alike. ``float()`` of
+    a 1-D array is deprecated since NumPy 1.25 and a TypeError from 2.4, so code reads one value here.
+    """
+    if variable(name).per_layer:
+        raise ValueError(f"{name!r} has one value per soil layer, not one value")
+    return float(np.asarray(obs[name]).item())
 
 
 def flat_names(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple[str, ...]:
@@ -157,6 +174,28 @@ def flat_names(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple
         else:
             out.append(name)
     return tuple(out)
+
+
+def flatten(obs, names: tuple[str, ...] = STATE_VARIABLES, n_layers: int | None = None) -> np.ndarray:
+    """Physical values of ``names`` in the observation dict ``obs`` as one float64 vector, per-layer expanded.
+
+    The order is that of ``flat_names(n_layers, names)``. ``n_layers`` defaults to the observation's own
+    layer count; when given, an observation with another count raises ValueError. Scalars may be shape-(1,)
+    arrays (as observed), 0-d arrays or numbers.
+    """
+    parts: list[np.ndarray] = []
+    for name in names:
+        var = variable(name)
+        if name not in obs:
+            raise KeyError(f"observation has no variable {name!r}; it has: {', '.join(obs)}")
+        value = np.asarray(obs[name], dtype=np.float64).reshape(-1)
+        if var.per_layer:
+            if n_layers is not None and value.size != n_layers:
+                raise ValueError(f"{name!r} has {value.size} soil layers, expected {n_layers}")
+        elif value.size != 1:
+            raise ValueError(f"{name!r} is a scalar variable but has {value.size} values")
+        parts.append(value)
+    return np.concatenate(parts) if parts else np.empty(0)
 
 
 def bounds(n_layers: int, names: tuple[str, ...] = STATE_VARIABLES) -> tuple[np.ndarray, np.ndarray]:

@@ -88,7 +88,7 @@ def test_mlp_agent_scaling_interface_and_save_load(tmp_path, observations):
     assert states.shape == (len(observations), 25) and states.dtype == np.float32
     assert np.all(states >= -1e-6) and np.all(states <= 1 + 1e-6)  # real values lie inside the schema ranges
     i = agent.state_names.index("dap")
-    assert states[-1, i] == pytest.approx(float(observations[-1]["dap"]) / 300)
+    assert states[-1, i] == pytest.approx(observations[-1]["dap"].item() / 300)
     q = agent.q_values(observations[0])
     assert q.shape == (25,) and agent.decide(observations[0]).action == int(np.argmax(q))
     assert np.array_equal(agent.decide(observations[0]).q_values, q)

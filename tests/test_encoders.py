@@ -9,16 +9,16 @@ from lmag_core.variables import STATE_VARIABLES, VARIABLES, flat_names
 
 
 def observation(n_layers: int = 9, seed: int = 0) -> dict[str, np.ndarray]:
-    """A random in-range observation, with a few recognisable values."""
+    """A random in-range observation shaped as the environment's (scalars (1,)), with a few recognisable values."""
     rng = np.random.default_rng(seed)
     obs = {}
     for var in VARIABLES:
         if var.per_layer:
             obs[var.name] = rng.uniform(var.low, var.high, n_layers).astype(np.float32)
         else:
-            obs[var.name] = np.asarray(rng.uniform(var.low, var.high), dtype=np.float32)
-    obs["dap"] = np.asarray(45.0, np.float32)
-    obs["xlai"] = np.asarray(2.13, np.float32)
+            obs[var.name] = np.array([rng.uniform(var.low, var.high)], dtype=np.float32)
+    obs["dap"] = np.array([45.0], np.float32)
+    obs["xlai"] = np.array([2.13], np.float32)
     return obs
 
 
@@ -91,8 +91,8 @@ def test_descriptive_ids_are_padded_with_a_mask():
     encoder = make_encoder("descriptive", variables=("dap", "xlai"), numbers="physical")
     short = observation()
     long_ = observation()
-    long_["dap"] = np.asarray(123.0, np.float32)
-    long_["xlai"] = np.asarray(7.777, np.float32)
+    long_["dap"] = np.array([123.0], np.float32)
+    long_["xlai"] = np.array([7.777], np.float32)
     ids, mask = encoder.encode_ids_batch([short, long_])
     assert ids.shape == mask.shape and ids[0, 0] == CLS_ID
     lengths = mask.sum(axis=1)
@@ -104,3 +104,14 @@ def test_compact_subset_changes_length_not_order():
     encoder = make_encoder("compact", variables=("xlai", "dap"))
     assert encoder.encode(observation()) == "64 45"
     assert encoder.encode_ids(observation()).shape == (4,)
+
+
+def test_0d_scalars_encode_as_their_shape_1_observation():
+    """Observations written by hand with 0-d (or plain number) scalars give the same text and ids."""
+    obs = observation()
+    by_hand = {k: v if k == "sw" else np.asarray(v[0]) for k, v in obs.items()}
+    by_hand["dap"] = 45.0
+    for name, numbers in [("compact", "normalised"), ("descriptive", "physical")]:
+        encoder = make_encoder(name, numbers=numbers)
+        assert encoder.encode(by_hand) == encoder.encode(obs)
+        np.testing.assert_array_equal(encoder.encode_ids(by_hand), encoder.encode_ids(obs))

@@ -14,6 +14,7 @@ from lmag_core import DSSATMaizeEnv, make_baseline
 from lmag_core.dssat.filex import Experiment, Management, parse_yyddd, write_filex
 from lmag_core.dssat.runner import DSSATRunner
 from lmag_core.dssat.sites import find_data_file
+from lmag_core.variables import ALL_VARIABLES, flat_names, flatten
 
 PRINTED = 1e-6  # values come from the same printed digits: equal to DSSAT's printed precision
 
@@ -41,7 +42,7 @@ def run_season(env, policy=None, actions=None, seed=0):
 def assert_same_season(observations, season):
     assert len(observations) == season.n_days, (len(observations), season.n_days)
     for name, values in season.values.items():
-        got = np.stack([np.asarray(o[name], dtype=np.float64) for o in observations])
+        got = np.stack([np.asarray(o[name], dtype=np.float64) for o in observations]).reshape(values.shape)
         np.testing.assert_allclose(got, values, atol=PRINTED * 1000, rtol=1e-5, err_msg=name)
 
 
@@ -220,6 +221,32 @@ def test_check_env_and_seeding():
     assert rollout(42) == rollout(42)
     assert rollout(42) != rollout(43)  # generated weather differs between seeds
     env.close()
+
+
+def test_observations_are_1d_boxes_and_the_vector_option_flattens_them():
+    """Scalars are shape-(1,) Boxes (SB3, CleanRL, RLlib); observation="vector" is the same values in one Box."""
+    env = DSSATMaizeEnv(site="florida")
+    flat = gym.make("lmag/DSSATMaize-v0", site="florida", observation="vector")
+    assert all(isinstance(s, gym.spaces.Box) and len(s.shape) == 1 for s in env.observation_space.values())
+    assert env.observation_space["dap"].shape == (1,) and env.observation_space["sw"].shape == (9,)
+    names = flat.unwrapped.observation_names
+    assert names == flat_names(9, ALL_VARIABLES) == env.observation_names and len(names) == 22 + 9
+    assert flat.observation_space.shape == (len(names),) and flat.observation_space.dtype == np.float32
+    check_env(flat.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=5)
+    vec, _ = flat.reset(seed=5)
+    for action in (0, 7, 24, 0, 3):
+        assert obs["dap"].shape == (1,) and obs["sw"].shape == (9,)
+        assert vec.dtype == np.float32 and flat.observation_space.contains(vec)
+        np.testing.assert_array_equal(vec, flatten(obs, ALL_VARIABLES))
+        assert vec[names.index("sw3")] == obs["sw"][2] and vec[names.index("tmax")] == obs["tmax"].item()
+        obs, r, *_ = env.step(action)
+        vec, r_flat, *_ = flat.step(action)
+        assert r == r_flat
+    with pytest.raises(ValueError, match="observation must be one of"):
+        DSSATMaizeEnv(site="florida", observation="flat")
+    env.close()
+    flat.close()
 
 
 def test_reward_and_terminal_step():

@@ -14,9 +14,9 @@ import pytest
 from lab import PolicyComparison, RewardWeightsWidget, SeasonStepper, TrainingMonitor
 from lab.plots import q_grid
 from lab.training_monitor import lmag_trainer
-from lmag_core import PRESETS, RewardWeights
+from lmag_core import PRESETS, DSSATMaizeEnv, RewardWeights
 from lmag_core.runs import read_log
-from lmag_core.season import untrained_agent
+from lmag_core.season import Season, untrained_agent
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +103,24 @@ def test_step_week_view_day_and_override(stepper):
     assert "manual override" in stepper.action.value
     stepper.day_slider.value = 3  # the slider calls the same handler
     assert "lmag-day-number'>3<" in stepper.day_label.value
+
+
+def test_state_table_and_frame_read_scalars_and_layers(stepper):
+    """Scalars (shape-(1,) arrays in the observation) show and tabulate as numbers, sw per layer."""
+    stepper.on_step_week()
+    obs = stepper.season.obs
+    assert obs["dap"].shape == (1,) and obs["dap"].item() > 0
+    table = stepper.state_table.value
+    assert f"<td style='text-align:right'>{obs['dap'].item():g}</td>" in table  # "6", not "[6.]"
+    assert ", ".join(f"{x:.3f}" for x in obs["sw"]) in table
+    frame = stepper.season.frame()
+    assert frame["dap"].tolist() == [r.obs["dap"].item() for r in stepper.season.history]
+    assert {"sw_mean", "sw1", "sw9"} <= set(frame.columns) and not {"sw", "dap_mean", "dap1"} & set(frame.columns)
+    assert frame["sw3"].iloc[-1] == obs["sw"][2].item()
+    env = DSSATMaizeEnv(site="florida", action_format="dict", observation="vector")
+    with pytest.raises(ValueError, match="observation='dict'"):
+        Season(env=env)  # a season reads its days by name
+    env.close()
 
 
 def test_reward_follows_the_chosen_weights(stepper):

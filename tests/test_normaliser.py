@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lmag_core.text.normaliser import Normaliser, clip_report, flatten
-from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, VARIABLES, flat_names, variable
+from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, VARIABLES, flat_names, scalar, variable
 
 
 def observation(n_layers: int = 9, fraction: float = 0.5) -> dict[str, np.ndarray]:
@@ -82,6 +82,22 @@ def test_flatten_is_by_name_for_nine_and_seven_layers():
                 assert values[names.index(name)] == pytest.approx(float(obs[name]))
         # the variable after sw is swfac whatever the layer count
         assert names[names.index(f"sw{n_layers}") + 1] == "swfac"
+
+
+def test_scalars_read_alike_as_shape_1_0d_or_numbers():
+    """The environment's shape-(1,) scalars, 0-d arrays and numbers flatten and normalise to the same values."""
+    obs = observation()
+    observed = {k: v.reshape(-1) for k, v in obs.items()}  # as the environment returns them
+    numbers = {k: v if variable(k).per_layer else float(v) for k, v in obs.items()}
+    norm = Normaliser(STATE_VARIABLES, n_layers=9)
+    for other in (observed, numbers):
+        np.testing.assert_array_equal(flatten(other), flatten(obs))
+        np.testing.assert_array_equal(norm.normalise(other), norm.normalise(obs))
+    assert scalar(observed, "dap") == scalar(obs, "dap") == scalar(numbers, "dap") == 150.0
+    with pytest.raises(ValueError, match="scalar variable"):
+        flatten({**observed, "dap": np.array([1.0, 2.0], np.float32)})
+    with pytest.raises(ValueError, match="per soil layer"):
+        scalar(observed, "sw")
 
 
 def test_subset_and_inferred_layers():

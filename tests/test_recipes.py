@@ -51,8 +51,8 @@ def test_nstep_window_folds_discounted_returns():
 def test_sparse_exploration_applies_n_and_water_at_the_set_rates():
     config = DQNConfig.for_agent("mlp", "lab")
     actions = random_actions(np.random.default_rng(0), 20_000, config)
-    assert 0.07 < np.mean(actions % 5 > 0) < 0.09  # explore_n_prob 0.08
-    assert 0.28 < np.mean(actions // 5 > 0) < 0.32  # explore_w_prob 0.3
+    assert 0.04 < np.mean(actions % 5 > 0) < 0.06  # explore_n_prob 0.05
+    assert 0.09 < np.mean(actions // 5 > 0) < 0.11  # explore_w_prob 0.1
     uniform = random_actions(np.random.default_rng(0), 20_000, DQNConfig.for_agent("mlp", "paper"))
     assert 0.95 < np.mean(uniform > 0) < 0.97 and set(np.unique(uniform)) == set(range(25))
 

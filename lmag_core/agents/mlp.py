@@ -15,8 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from lmag_core.text.normaliser import flatten
-from lmag_core.variables import STATE_VARIABLES, bounds
+from lmag_core.variables import STATE_VARIABLES, bounds, flatten
 
 
 class StateScaler:

@@ -28,8 +28,8 @@ RECIPES: dict[str, dict[str, dict]] = {
             "learning_starts": 1000,
             "epsilon_decay_steps": 8000,  # ε per step, 1 -> 0.02 over about 60 seasons
             "epsilon_min": 0.02,
-            "explore_n_prob": 0.08,  # a random day fertilises with p = 0.08, not 0.8: ~1,000 kg N/season, not 10,000
-            "explore_w_prob": 0.3,
+            "explore_n_prob": 0.05,  # a random day fertilises with p = 0.05, not 0.8: ~650 kg N/season, not 10,000
+            "explore_w_prob": 0.1,  # and irrigates with p = 0.1: each non-zero day costs a DSSAT re-run
             "terminal_repeats": 1,
             "eval_every": 5,
         },

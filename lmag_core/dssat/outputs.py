@@ -97,7 +97,8 @@ class SimulatedSeason:
         return self.start + dt.timedelta(days=index)
 
     def observation(self, index: int) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v[index], dtype=np.float32) for k, v in self.values.items()}
+        """Day ``index``'s values as fresh float32 arrays: shape (1,) for scalars, (n_layers,) for sw."""
+        return {k: np.array(v[index], dtype=np.float32, ndmin=1) for k, v in self.values.items()}
 
 
 def _by_das(columns: list[str], values: np.ndarray, n_days: int, wanted: list[str]) -> np.ndarray:

@@ -5,9 +5,11 @@ rounded half up and clipped to the range. Clips are counted per flattened value 
 caller can see which ranges are too narrow; ``clip_report`` checks whole seasons of observations against the
 acceptance rule (at most 1% clipped, at least 10 distinct integers per variable).
 
-Observations are dicts ``{name: np.ndarray}``: scalars are 0-d arrays and per-layer variables (``sw``) are
-1-d arrays with one value per soil layer. Nothing is indexed by position: ``flatten`` expands variables by
-name in schema order, so Zaragoza's 7 layers and Florida's 9 layers need no index arithmetic.
+Observations are dicts ``{name: np.ndarray}``: scalars are shape-(1,) arrays as the environment returns them
+(0-d arrays and numbers are read alike) and per-layer variables (``sw``) are 1-d arrays with one value per
+soil layer. Nothing is indexed by position: ``flatten`` (the schema's, ``lmag_core.variables.flatten``)
+expands variables by name in schema order, so Zaragoza's 7 layers and Florida's 9 layers need no index
+arithmetic.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, bounds, flat_names, variable
+from lmag_core.variables import NORMALISED_MAX, STATE_VARIABLES, bounds, flat_names, flatten, variable
 
 Observation = Mapping[str, np.ndarray]
 
@@ -31,30 +33,6 @@ def n_layers_of(obs: Observation, names: Sequence[str] = STATE_VARIABLES) -> int
     if len(lengths) > 1:
         raise ValueError(f"per-layer variables disagree on the number of soil layers: {sorted(lengths)}")
     return lengths.pop() if lengths else 0
-
-
-def flatten(
-    obs: Observation, names: Sequence[str] = STATE_VARIABLES, n_layers: int | None = None
-) -> np.ndarray:
-    """Physical values of ``names`` as one float64 vector in schema order, per-layer variables expanded.
-
-    The order is that of ``flat_names(n_layers, names)``. ``n_layers`` defaults to the observation's own
-    layer count; when given, an observation with another count raises ValueError.
-    """
-    parts: list[np.ndarray] = []
-    for name in names:
-        var = variable(name)
-        if name not in obs:
-            raise KeyError(f"observation has no variable {name!r}; it has: {', '.join(obs)}")
-        value = np.asarray(obs[name], dtype=np.float64)
-        if var.per_layer:
-            value = value.reshape(-1)
-            if n_layers is not None and value.size != n_layers:
-                raise ValueError(f"{name!r} has {value.size} soil layers, expected {n_layers}")
-        elif value.size != 1:
-            raise ValueError(f"{name!r} is a scalar variable but has shape {value.shape}")
-        parts.append(value.reshape(-1))
-    return np.concatenate(parts) if parts else np.empty(0)
 
 
 class Normaliser:
