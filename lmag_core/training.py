@@ -215,7 +215,7 @@ def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, 
         return state.global_step // every - steps_before // every
 
     if len(replay) >= config.min_transitions:
-        for _ in range(due(config.train_frequency)):
+        for _ in range(due(config.train_frequency) * config.gradient_steps):
             state.losses.append(dqn.update(replay.sample(config.batch_size)))
             state.updates = dqn.updates
     for _ in range(due(config.target_network_frequency)):

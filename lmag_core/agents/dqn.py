@@ -45,6 +45,7 @@ class DQNConfig(JSONConfig):
     # agent
     agent: str = "lm"  # 'lm' (language model reading compact text) or 'mlp' (the traditional agent)
     mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
+    dueling: bool = False  # Q-network ends in value + advantage streams (MLP and LM head; paper: no)
     lm: LMQNetworkConfig = field(default_factory=LMQNetworkConfig)  # the LM Q-network (seq_len, seed: set per run)
     # run
     recipe: str = "paper"  # the recipe the values came from (lmag_core.agents.recipes): 'paper' or 'lab'
@@ -58,6 +59,7 @@ class DQNConfig(JSONConfig):
     gamma: float = 0.99  # discount factor
     learning_rate: float = 1e-5  # Adam step size
     train_frequency: int = 16  # environment steps between updates
+    gradient_steps: int = 1  # updates each time one is due (replay ratio = gradient_steps / train_frequency)
     learning_starts: int | None = None  # transitions stored before the first update; None: batch_size
     target_network_frequency: int = 128  # environment steps between target updates
     tau: float = 1.0  # target update rate: 1.0 hard copy (paper); <1 soft (Polyak) update
@@ -102,6 +104,7 @@ class DQNConfig(JSONConfig):
             "checkpoint_every",
             "eval_episodes",
             "n_step",
+            "gradient_steps",
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")

@@ -80,6 +80,7 @@ class LMQNetworkConfig(JSONConfig):
     seq_len: int = 27  # token count the flatten head expects ([CLS] + 25 values + [SEP] for Florida)
     hidden_sizes: tuple[int, ...] = (512, 256)  # head layers after pooling (paper: 512, 256)
     n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
+    dueling: bool = False  # head ends in value + advantage streams (set from the training config's `dueling`)
     seed: int = 0  # seeds the head (and the random-distilbert encoder)
     backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
     cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
@@ -208,7 +209,7 @@ class LMQNetwork(nn.Module):
             self.embeddings.requires_grad_(False)
             self.lower.requires_grad_(False)
         pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
-        self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed)  # "head.*" keys
+        self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed, config.dueling)  # "head.*"
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
         self.train()
 

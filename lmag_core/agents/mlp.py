@@ -34,10 +34,29 @@ class StateScaler:
         return ((flatten(obs, self.names, self.n_layers) - self.low) / self.span).astype(np.float32)
 
 
-def mlp_layers(n_inputs: int, hidden_sizes: Sequence[int], n_outputs: int, seed: int) -> nn.Sequential:
+class DuelingOutput(nn.Module):
+    """Q = V + A − mean(A) (Wang et al. 2016): one value and ``n_actions`` advantages from the last hidden layer.
+
+    On a season the actions of a day differ by a few dollars against a return of about 1,500: a value stream
+    learns the season's worth, the advantage stream only the small differences between the actions.
+    """
+
+    def __init__(self, width: int, n_actions: int) -> None:
+        super().__init__()
+        self.value = nn.Linear(width, 1)
+        self.advantage = nn.Linear(width, n_actions)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        advantage = self.advantage(x)
+        return self.value(x) + advantage - advantage.mean(dim=-1, keepdim=True)
+
+
+def mlp_layers(n_inputs: int, hidden_sizes: Sequence[int], n_outputs: int, seed: int,
+               dueling: bool = False) -> nn.Sequential:
     """``n_inputs -> hidden_sizes (ReLU) -> n_outputs`` Linear layers initialised from ``seed``.
 
-    The global RNG is left as it was (``fork_rng``), so building a network does not shift other draws.
+    ``dueling`` ends in a :class:`DuelingOutput` instead of one Linear layer. The global RNG is left as it
+    was (``fork_rng``), so building a network does not shift other draws.
     """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -46,7 +65,7 @@ def mlp_layers(n_inputs: int, hidden_sizes: Sequence[int], n_outputs: int, seed:
         for size in hidden_sizes:
             layers += [nn.Linear(width, int(size)), nn.ReLU()]
             width = int(size)
-        layers.append(nn.Linear(width, int(n_outputs)))
+        layers.append(DuelingOutput(width, int(n_outputs)) if dueling else nn.Linear(width, int(n_outputs)))
     return nn.Sequential(*layers)
 
 
@@ -54,10 +73,11 @@ class MLPQNetwork(nn.Module):
     """Q(s, ·): ``n_inputs -> hidden_sizes (ReLU) -> n_actions``; the paper uses three layers of 256."""
 
     def __init__(
-        self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0
+        self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0,
+        dueling: bool = False,
     ) -> None:
         super().__init__()
-        self.net = mlp_layers(n_inputs, hidden_sizes, n_actions, seed)  # "net.*" keys in saved checkpoints
+        self.net = mlp_layers(n_inputs, hidden_sizes, n_actions, seed, dueling)  # "net.*" keys in checkpoints
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)

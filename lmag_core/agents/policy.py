@@ -131,12 +131,13 @@ class MLPAgent(Agent):
     kind = "mlp"
     state_dtype = np.dtype(np.float32)
 
-    def __init__(self, n_layers: int, hidden_sizes: Sequence[int] = (256, 256, 256), seed: int = 0) -> None:
+    def __init__(self, n_layers: int, hidden_sizes: Sequence[int] = (256, 256, 256), seed: int = 0,
+                 dueling: bool = False) -> None:
         super().__init__(n_layers)
         self.scaler = StateScaler(self.n_layers)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
-        self.seed = int(seed)
-        self.network = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed)
+        self.seed, self.dueling = int(seed), bool(dueling)
+        self.network = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling)
 
     @property
     def state_size(self) -> int:
@@ -149,7 +150,7 @@ class MLPAgent(Agent):
         return network(states.float())
 
     def make_target(self) -> nn.Module:
-        target = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed)
+        target = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling)
         target.load_state_dict(self.network.state_dict())
         return target
 
@@ -158,7 +159,7 @@ class MLPAgent(Agent):
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        meta = {**self._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed}
+        meta = {**self._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
         (directory / AGENT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         save_file(
             {k: v.detach().contiguous() for k, v in self.network.state_dict().items()},
@@ -170,10 +171,10 @@ class MLPAgent(Agent):
     def _load(cls, directory: Path, meta: dict) -> MLPAgent:
         from safetensors.torch import load_file
 
-        known = {"n_layers", "hidden_sizes", "seed"}
+        known = {"n_layers", "hidden_sizes", "seed", "dueling"}
         if set(meta) - known:
             raise ValueError(f"{directory / AGENT_FILE}: unknown keys {sorted(set(meta) - known)}")
-        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0))
+        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False))
         agent.network.load_state_dict(load_file(directory / MLP_WEIGHTS), strict=True)
         return agent
 
@@ -234,6 +235,6 @@ class LMAgent(Agent):
 def make_agent(config, n_layers: int) -> Agent:
     """The agent a :class:`~lmag_core.agents.dqn.DQNConfig` describes, for a site with ``n_layers`` soil layers."""
     if config.agent == "mlp":
-        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed)
-    lm = config.lm.replace(seq_len=len(flat_names(n_layers)) + 2, seed=config.seed)
+        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed, dueling=config.dueling)
+    lm = config.lm.replace(seq_len=len(flat_names(n_layers)) + 2, seed=config.seed, dueling=config.dueling)
     return LMAgent(n_layers, lm)
