@@ -26,10 +26,12 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
+# Jupyter's token stays on (on a shared teaching server anyone reaching the port would run code as you):
+# open the URL with ?token=... that Jupyter prints, or set a password with `jupyter lab password`.
 lab: setup
-	@echo "JupyterLab on http://127.0.0.1:$(PORT)/lab (Ctrl-C to stop)"
+	@echo "JupyterLab on port $(PORT): open the http://127.0.0.1:$(PORT)/lab?token=... URL printed below (Ctrl-C to stop)"
 	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
-	  --ServerApp.token='' --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
+	  --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
 
 lint: setup
 	$(VENV)/bin/ruff check .

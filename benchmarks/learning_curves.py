@@ -6,7 +6,7 @@ run when its greedy return reaches 90 % of the best-schedule reference or when i
 Run folders live under ``runs/learning_curves/`` and an unfinished run is resumed, so the benchmark can be
 spread over several sittings; each finished run leaves ``done.json`` there.
 
-Writes ``results/learning_curves/curves.csv`` (one row per greedy evaluation), ``summary.csv`` and
+Writes ``results/learning_curves/curves.csv`` (one row per greedy evaluation), ``references.csv``, ``summary.csv`` and
 ``figure2.png`` (return vs minutes, with the baseline and the best-schedule reference as lines), and prints,
 per agent and site, the median minutes and seasons to beat the baseline and to reach 90 % of the reference.
 
@@ -91,6 +91,9 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     references = {site: {"baseline": baseline_return(site), "best_schedule": BEST_SCHEDULE[site]}
                   for site in args.sites}
+    pd.DataFrame([{"site": site, "reward": REWARD, "baseline": get_site(site).baseline,
+                   "baseline_return": ref["baseline"], "best_schedule_return": ref["best_schedule"]}
+                  for site, ref in references.items()]).to_csv(RESULTS / "references.csv", index=False)
     curves, rows = [], []
     for agent, (seeds, budget) in AGENTS.items():
         if args.only and agent != args.only:

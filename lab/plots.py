@@ -194,3 +194,20 @@ def returns_figure(table: pd.DataFrame, columns: Sequence[str] = tuple(PRESETS),
     fig.update_layout(barmode="group", height=height, title="Season return under each reward",
                       yaxis_title="cumulative reward", margin=dict(l=60, r=20, t=50, b=40))
     return _figure(fig, widget)
+
+
+def learning_curves_figure(curves: pd.DataFrame, references: pd.DataFrame, widget: bool = False,
+                           height: int = 380) -> go.Figure:
+    """Greedy return against training minutes per run (the paper's Figure 2), with each site's reference lines."""
+    fig = go.Figure()
+    for (agent, site, seed), run in curves.groupby(["agent", "site", "seed"]):
+        fig.add_trace(go.Scatter(x=run["minutes"], y=run["return"], mode="lines+markers",
+                                 name=f"{agent} {site} seed {seed}"))
+    for _, ref in references.iterrows():
+        fig.add_hline(y=ref["baseline_return"], line_dash="dash", line_color="gray",
+                      annotation_text=f"{ref['baseline']} ({ref['site']})")
+        fig.add_hline(y=ref["best_schedule_return"], line_dash="dot", line_color="black",
+                      annotation_text=f"best schedule found by search ({ref['site']})")
+    fig.update_layout(height=height, title="Greedy return while training", xaxis_title="training minutes",
+                      yaxis_title="return ($/ha)", yaxis_range=[-500, None], margin=dict(l=60, r=20, t=50, b=40))
+    return _figure(fig, widget)

@@ -20,6 +20,7 @@ RECIPES: dict[str, dict[str, dict]] = {
             "gamma": 1.0,  # the season is finite and dap is observed: score what is evaluated, undiscounted
             "n_step": 8,  # the yield arrives once, at harvest: n-step returns carry it back 8x faster
             "double_dqn": True,
+            "dueling": True,  # a day's actions differ by dollars against a ~$1,500 return: learn the differences
             "loss": "huber",
             "batch_size": 128,
             "train_frequency": 1,  # one update per environment step: DSSAT, not the update, is the cost
@@ -34,7 +35,9 @@ RECIPES: dict[str, dict[str, dict]] = {
             "eval_every": 5,
         },
         "mlp": {"learning_rate": 5e-4},
-        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "cls"}},
+        # frozen MiniLM, [CLS] head: the features of a state are computed once (when acting) and cached for
+        # every replayed update; the cache holds every state the replay buffer can (1.5 kB each)
+        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "cls", "cache_size": 200_000}},
     },
 }
 

@@ -28,6 +28,7 @@ mkdir -p "$WORK/settings/@jupyterlab/apputils-extension" "$WORK/workspaces" "$WO
 echo '{"fetchNews": "false"}' >"$WORK/settings/@jupyterlab/apputils-extension/notification.jupyterlab-settings"
 PORT="$("$VENV/bin/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 SERVER_LOG="$WORK/jupyter.log"
+TOKEN="$("$VENV/bin/python" -c 'import secrets; print(secrets.token_hex(16))')"  # authenticated, as make lab
 
 cleanup() {
   if [[ -n "${SERVER_PID:-}" ]] && kill -0 "$SERVER_PID" 2>/dev/null; then
@@ -45,23 +46,23 @@ ROOT_FLAG=()
 start=$(date +%s)
 JUPYTER_CONFIG_DIR="$WORK/config" JUPYTER_RUNTIME_DIR="$WORK/runtime" \
 JUPYTERLAB_SETTINGS_DIR="$WORK/settings" JUPYTERLAB_WORKSPACES_DIR="$WORK/workspaces" \
-  "$VENV/bin/jupyter" lab --no-browser --ip=127.0.0.1 --port="$PORT" --ServerApp.token='' \
-  --ServerApp.password='' --ServerApp.root_dir="$WORK" --ServerApp.open_browser=False \
+  "$VENV/bin/jupyter" lab --no-browser --ip=127.0.0.1 --port="$PORT" --IdentityProvider.token="$TOKEN" \
+  --ServerApp.root_dir="$WORK" --ServerApp.open_browser=False \
   --LabApp.expose_app_in_browser=True \
   --LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate \
   --LabApp.news_url=None "${ROOT_FLAG[@]}" >"$SERVER_LOG" 2>&1 &
 SERVER_PID=$!
 
 for _ in $(seq 120); do
-  if curl -fsS "http://127.0.0.1:$PORT/api/status" >/dev/null 2>&1; then break; fi
+  if curl -fsS "http://127.0.0.1:$PORT/api/status?token=$TOKEN" >/dev/null 2>&1; then break; fi
   kill -0 "$SERVER_PID" 2>/dev/null || { echo "jupyter lab exited:" >&2; cat "$SERVER_LOG" >&2; exit 1; }
   sleep 0.5
 done
-curl -fsS "http://127.0.0.1:$PORT/api/status" >/dev/null || { echo "jupyter lab did not start" >&2; cat "$SERVER_LOG" >&2; exit 1; }
+curl -fsS "http://127.0.0.1:$PORT/api/status?token=$TOKEN" >/dev/null || { echo "jupyter lab did not start" >&2; cat "$SERVER_LOG" >&2; exit 1; }
 echo "[browser] JupyterLab up on port $PORT after $(( $(date +%s) - start )) s"
 
 status=0
-timeout "$TIMEOUT_S" node "$HERE/stepper.test.js" "http://127.0.0.1:$PORT" "$SCREENSHOT" || status=$?
+timeout "$TIMEOUT_S" node "$HERE/stepper.test.js" "http://127.0.0.1:$PORT" "$SCREENSHOT" "$TOKEN" || status=$?
 if [[ $status -ne 0 ]]; then
   echo "[browser] FAILED (status $status); server log tail:" >&2
   tail -n 30 "$SERVER_LOG" >&2

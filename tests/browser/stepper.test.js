@@ -1,5 +1,5 @@
 // Drives JupyterLab in headless Chromium: open 02_step_through_a_season.ipynb, run all cells, click Step,
-// and find the new day and the Q-value heatmap in the page. Usage: node stepper.test.js <lab-url> <screenshot.png>
+// and find the new day and the Q-value heatmap in the page. Usage: node stepper.test.js <lab-url> <screenshot.png> <token>
 // Exits non-zero (with the reason) on any failure. Uses Debian's Chromium; never downloads a browser.
 'use strict';
 
@@ -8,7 +8,7 @@ const os = require('os');
 const path = require('path');
 const { chromium } = require('playwright-core');
 
-const [labUrl, screenshot] = process.argv.slice(2);
+const [labUrl, screenshot, token] = process.argv.slice(2);
 const NOTEBOOK = '02_step_through_a_season.ipynb';
 const STEPS = 5; // the notebook's default `steps` parameter: the day after "Run All"
 const TIMEOUT_MS = Number(process.env.BROWSER_STEP_TIMEOUT_MS || 120_000);
@@ -44,7 +44,7 @@ async function main() {
     page.on('pageerror', (err) => log(`page error: ${err.message}`));
 
     log(`opening ${NOTEBOOK}`);
-    await page.goto(`${labUrl}/lab/tree/${NOTEBOOK}`, { waitUntil: 'domcontentloaded' });
+    await page.goto(`${labUrl}/lab/tree/${NOTEBOOK}?token=${token}`, { waitUntil: 'domcontentloaded' });
     await page.waitForFunction(() => window.jupyterapp && window.jupyterapp.shell.currentWidget
       && window.jupyterapp.shell.currentWidget.context
       && window.jupyterapp.shell.currentWidget.sessionContext.session

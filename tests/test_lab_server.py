@@ -1,0 +1,54 @@
+"""`make lab` keeps Jupyter's token on: a request without it is refused, one with the printed token is served."""
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def status(url: str) -> int:
+    try:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.status
+    except urllib.error.HTTPError as err:
+        return err.code
+
+
+def test_make_lab_serves_only_with_its_token(tmp_path):
+    port = free_port()
+    env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg")}
+    env.pop("JUPYTER_TOKEN", None)
+    log = tmp_path / "lab.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen(["make", "--no-print-directory", "lab", f"PORT={port}"], cwd=ROOT, env=env,
+                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        token = None
+        for _ in range(240):  # the URL with the token, as Jupyter prints it
+            found = re.search(rf"http://127\.0\.0\.1:{port}/lab\?token=(\w+)", log.read_text())
+            if found:
+                token = found.group(1)
+                break
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.25)
+        assert token, log.read_text()
+        api = f"http://127.0.0.1:{port}/api/contents"
+        assert status(api) == 403  # no token: refused
+        assert status(f"{api}?token=wrong{token}") == 403
+        assert status(f"{api}?token={token}") == 200
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
