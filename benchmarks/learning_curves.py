@@ -4,7 +4,8 @@ For each cell of ``CELLS`` (agent × site × seed) this trains with ``DQNConfig.
 environment workers, evaluates greedily on the site's fixed weather every ``eval_every`` seasons, and stops a
 run when its greedy return reaches 90 % of the best-schedule reference or when its time budget is spent.
 Run folders live under ``runs/learning_curves/`` and an unfinished run is resumed, so the benchmark can be
-spread over several sittings; each finished run leaves ``done.json`` there.
+spread over several sittings; each finished run leaves ``done.json`` there (a run that stopped at a smaller
+budget is resumed when a larger one is asked for).
 
 Writes ``results/learning_curves/curves.csv`` (one row per greedy evaluation), ``references.csv``, ``summary.csv`` and
 ``figure2.png`` (return vs minutes, with the baseline and the best-schedule reference as lines), and prints,
@@ -52,9 +53,10 @@ def baseline_return(site: str) -> float:
 def run_cell(agent: str, site: str, seed: int, budget_min: float, target: float) -> Path:
     """Train (or resume) one cell until it reaches ``target`` or spends ``budget_min``; returns its run folder."""
     run_dir = RUNS / f"{site}__{agent}__{seed}"
-    if (run_dir / "done.json").is_file():
-        return run_dir
-    reason = {"stopped": "budget"}
+    done = json.loads((run_dir / "done.json").read_text()) if (run_dir / "done.json").is_file() else None
+    if done and (done["stopped"] == "target" or done["budget_min"] >= budget_min):
+        return run_dir  # finished: at the target, or at a budget at least this large
+    reason = {"stopped": "budget", "budget_min": budget_min}
 
     def stop(event: str, row: dict) -> bool:
         if event == "evaluation" and row["return"] >= target:

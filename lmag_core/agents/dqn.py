@@ -58,6 +58,8 @@ class DQNConfig(JSONConfig):
     batch_size: int = 512  # transitions per update
     gamma: float = 0.99  # discount factor
     learning_rate: float = 1e-5  # Adam step size
+    learning_rate_final: float | None = None  # set: the step size falls linearly to this over lr_decay_updates
+    lr_decay_updates: int = 100_000  # updates over which the step size falls to learning_rate_final
     train_frequency: int = 16  # environment steps between updates
     gradient_steps: int = 1  # updates each time one is due (replay ratio = gradient_steps / train_frequency)
     learning_starts: int | None = None  # transitions stored before the first update; None: batch_size
@@ -105,6 +107,7 @@ class DQNConfig(JSONConfig):
             "eval_episodes",
             "n_step",
             "gradient_steps",
+            "lr_decay_updates",
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -168,9 +171,19 @@ class DQN:
             discount = c.gamma if samples.horizons is None else c.gamma**samples.horizons  # n-step: γ^n
             return rewards + discount * next_value * (1.0 - samples.dones)
 
+    def learning_rate(self) -> float:
+        """The step size of the next update (constant, or falling linearly to ``learning_rate_final``)."""
+        c = self.config
+        if c.learning_rate_final is None:
+            return c.learning_rate
+        fraction = min(1.0, self.updates / c.lr_decay_updates)
+        return c.learning_rate + fraction * (c.learning_rate_final - c.learning_rate)
+
     def update(self, samples: ReplaySamples) -> dict[str, float]:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""
         c = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate()
         target = self.td_target(samples)
         q = (
             self.agent.q_of(self.q_network, samples.observations)

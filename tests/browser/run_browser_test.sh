@@ -24,8 +24,12 @@ fi
 # A scratch copy of the notebook, so the checkout's notebook never gets outputs saved into it.
 WORK="$(mktemp -d -t lmag-browser-XXXXXX)"
 cp "$ROOT/notebooks/02_step_through_a_season.ipynb" "$WORK/"
-mkdir -p "$WORK/settings/@jupyterlab/apputils-extension" "$WORK/workspaces" "$WORK/runtime" "$WORK/config"
+mkdir -p "$WORK/settings/@jupyterlab/apputils-extension" "$WORK/settings/@jupyterlab/notebook-extension" \
+  "$WORK/workspaces" "$WORK/runtime" "$WORK/config"
 echo '{"fetchNews": "false"}' >"$WORK/settings/@jupyterlab/apputils-extension/notification.jupyterlab-settings"
+# JupyterLab 4 virtualises a long notebook: an output scrolled out of view is not laid out, so plotly cannot
+# draw the heatmap there (the first-run failure: the figure was attached but never drawn). Render every cell.
+echo '{"windowingMode": "none"}' >"$WORK/settings/@jupyterlab/notebook-extension/tracker.jupyterlab-settings"
 PORT="$("$VENV/bin/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 SERVER_LOG="$WORK/jupyter.log"
 TOKEN="$("$VENV/bin/python" -c 'import secrets; print(secrets.token_hex(16))')"  # authenticated, as make lab

@@ -82,6 +82,8 @@ async function main() {
     }
     // The Q-value heatmap: a plotly figure whose title names the Q-values and whose heatmap layer is drawn.
     const heatmap = page.locator('.js-plotly-plot').filter({ hasText: 'Q-values' }).first();
+    await heatmap.waitFor({ state: 'attached' });
+    await heatmap.scrollIntoViewIfNeeded(); // plotly draws only a laid-out figure: bring it into view first
     await heatmap.waitFor({ state: 'visible' });
     await heatmap.locator('g.hm image, g.heatmaplayer image').first().waitFor({ state: 'attached' });
     const greedy = await heatmap.locator('g.scatterlayer path.point').count();
