@@ -11,13 +11,17 @@ from .baselines import BASELINES, available_baselines, make_baseline
 from .dssat.sites import available_sites, get_site
 from .env import DSSATMaizeEnv
 from .errors import (
+    ConfigError,
+    DataFileError,
     DataFileNotFoundError,
+    DataFileWarning,
     DSSATExecutableError,
     DSSATRunError,
     InvalidActionError,
     InvalidWeightsError,
     LmagError,
     ModelNotAvailableError,
+    SeasonNotMaturedWarning,
     UnknownSiteError,
 )
 from .rewards import PRESETS, RewardWeights, as_weights
@@ -31,6 +35,6 @@ __all__ = [
     "BASELINES", "N_ACTIONS", "PRESETS", "STATE_VARIABLES", "VARIABLES",
     "DSSATMaizeEnv", "RewardWeights", "as_weights", "available_baselines", "available_sites",
     "decode", "encode", "flat_names", "get_site", "make_baseline", "variable",
-    "DataFileNotFoundError", "DSSATExecutableError", "DSSATRunError", "InvalidActionError",
-    "InvalidWeightsError", "LmagError", "ModelNotAvailableError", "UnknownSiteError",
+    "ConfigError", "DataFileError", "DataFileNotFoundError", "DataFileWarning", "DSSATExecutableError", "DSSATRunError", "InvalidActionError",
+    "InvalidWeightsError", "LmagError", "ModelNotAvailableError", "SeasonNotMaturedWarning", "UnknownSiteError",
 ]

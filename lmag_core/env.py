@@ -7,6 +7,7 @@ input a mode leaves to it), rewards and info. The DSSAT runs behind it, and the 
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -16,6 +17,7 @@ from gymnasium import spaces
 from . import actions as act
 from .baselines import make_baseline
 from .dssat.sites import get_site
+from .errors import SeasonNotMaturedWarning
 from .rewards import PRESETS, RewardWeights, as_weights
 from .simulator import SeasonSimulator
 from .variables import (
@@ -69,7 +71,8 @@ class DSSATMaizeEnv(gym.Env):
     ``cumulative_irrigation_mm``; ``rewards`` (the step's reward under every preset);
     ``grain_yield_kg_ha`` (Y on the harvest step, 0 otherwise); ``leached_kg_ha`` (the nitrate leached
     on that day, kg N/ha, = ``obs['tleachd']``; 0.0 at reset); ``dssat_runs`` (this episode's DSSAT
-    executions); ``weather``, ``year`` and ``weather_seed`` (None unless generated) of the season.
+    executions); ``weather``, ``year`` and ``weather_seed`` (None unless generated) of the season;
+    ``matured`` (True only on the harvest step of a season that reached physiological maturity).
 
     ## Rewards
     r_t = w1·Y·[harvest at t] − w2·N_t − w3·W_t − w4·L_t with Y grain yield (kg/ha dry) and L_t the
@@ -85,6 +88,9 @@ class DSSATMaizeEnv(gym.Env):
     ## Episode End
     terminated at harvest (physiological maturity, or the crop's failure); the terminal step returns
     that day's real observation. truncated is never set (DSSAT's own harvest limit ends a season).
+    A season that ends without maturity (crop failure, or DSSAT stopping early) is no harvest: its
+    terminal step has ``info["matured"] = False`` (``grain_yield_kg_ha`` is what DSSAT reports on that
+    day) and warns (``SeasonNotMaturedWarning``) with DSSAT's own words.
 
     ## Arguments
     site, weather, mode, reward, action_format, baseline, n_cap_kg_ha, irrigation_cap_mm,
@@ -197,6 +203,14 @@ class DSSATMaizeEnv(gym.Env):
         rewards = {k: p.reward(grain, n, w, leached) for k, p in PRESETS.items()}
         reward = self.weights.reward(grain, n, w, leached)
         info = self._info(n=n, w=w, grain=grain, leached=leached, rewards=rewards)
+        if sim.terminated and not sim.matured:
+            warnings.warn(
+                f"the season ({self.site.name}, {sim.setting.weather} weather, {sim.setup.year}) ended on "
+                f"{sim.date} without physiological maturity, so its grain yield ({grain:.0f} kg/ha) is no "
+                f"harvest (info['matured'] is False); DSSAT says: {sim.stop_reason}",
+                SeasonNotMaturedWarning,
+                stacklevel=2,
+            )
         return self._observation(), float(reward), bool(sim.terminated), False, info
 
     def _info(self, *, n: float, w: float, grain: float, leached: float, rewards: dict) -> dict[str, Any]:
@@ -216,6 +230,7 @@ class DSSATMaizeEnv(gym.Env):
             "weather": sim.setting.weather,
             "year": sim.setup.year,
             "weather_seed": sim.setting.weather_seed,
+            "matured": sim.matured,  # a harvest at physiological maturity (False before the end, and at a failure)
         }
 
     def render(self):

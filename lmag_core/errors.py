@@ -16,6 +16,20 @@ class DataFileNotFoundError(LmagError, FileNotFoundError):
     """A DSSAT input file (FileX, weather, soil, climate) could not be found."""
 
 
+class DataFileError(LmagError, ValueError):
+    """A DSSAT input file that is damaged or incomplete; the message names the file, the line and the fix."""
+
+
+class DataFileWarning(UserWarning):
+    """A DSSAT input file that passes the checks but may not be what it should (e.g. it differs from
+    DSSAT's public copy), or that was left out (a historical weather year)."""
+
+
+class SeasonNotMaturedWarning(RuntimeWarning):
+    """A season ended without physiological maturity (crop failure, or DSSAT stopped early): its grain
+    yield is not a harvest. The message carries DSSAT's own words where it wrote any."""
+
+
 class DSSATExecutableError(LmagError):
     """The DSSAT-CSM executable is missing or cannot run on this platform."""
 

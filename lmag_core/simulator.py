@@ -223,8 +223,18 @@ class SeasonSimulator:
     @property
     def _ended_naturally(self) -> bool:
         # A run that stopped before its forced end date ended by itself (crop failure or harvest limit).
-        s = self.season
-        return s.forced_end is None or s.date(s.n_days - 1) < s.forced_end
+        return self.season.ended_by_itself
+
+    @property
+    def matured(self) -> bool:
+        """The current day is a harvest at physiological maturity (False before the season's last day, and
+        on the last day of a season that stopped without maturity: crop failure, or DSSAT stopped early)."""
+        return self.terminated and self.season.matured
+
+    @property
+    def stop_reason(self) -> str | None:
+        """On the last day of a season that stopped without maturity, DSSAT's words on why; else None."""
+        return self.season.why_stopped() if self.terminated else None
 
     @property
     def date(self) -> dt.date:

@@ -1,7 +1,7 @@
 """One season's tally: N, irrigation, yield, nitrate leaching and the return under every reward.
 
 :class:`SeasonTotals` is fed the environment's ``info`` after each step (``n_kg_ha``, ``irrigation_mm``,
-``leached_kg_ha``, ``grain_yield_kg_ha``, ``dssat_runs``), so it needs no observation and is the same under
+``leached_kg_ha``, ``grain_yield_kg_ha``, ``matured``, ``dssat_runs``), so it needs no observation and is the same under
 measurement noise. Returns are recomputed from those terms under every preset RF1–RF5 and under any extra
 named weights, exactly as the environment computes its reward. Training, evaluation and the stepped
 :class:`~lmag_core.season.Season` all use it.
@@ -50,8 +50,8 @@ class SeasonTotals:
         self.leaching_kg_ha += leached
         for key, weights in self._weights.items():
             self.returns[key] += weights.reward(grain, n, w, leached)
-        if terminated:
-            self.yield_kg_ha = grain
+        if terminated:  # a season that stopped without physiological maturity is no harvest
+            self.yield_kg_ha = grain if info["matured"] else math.nan
         self.steps += 1
         self.dssat_runs = int(info["dssat_runs"])  # the env counts this episode's runs
 

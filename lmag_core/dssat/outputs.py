@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import datetime as dt
 import re
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,27 @@ class SimulatedSeason:
     matured: bool  # physiological maturity was reached (False: forced end date, or crop failure)
     forced_end: dt.date | None = None  # the run was told to stop (harvest) on this date
     raw: dict[str, np.ndarray] | None = None  # columns read, by file, and "planted", a row per DAS (reuse)
+    stop_reason: str | None = None  # DSSAT's own words on a season that stopped early, once asked
+    explain: Callable[[], str] | None = field(default=None, repr=False, compare=False)  # the runner's, for those
+
+    @property
+    def ended_by_itself(self) -> bool:
+        """The run stopped before its forced end date, or had none (maturity, crop failure, DSSAT stopping)."""
+        return self.forced_end is None or self.date(self.n_days - 1) < self.forced_end
+
+    @property
+    def stopped_early(self) -> bool:
+        """The season ended by itself without physiological maturity: no harvest (crop failure, DSSAT stopped)."""
+        return not self.matured and self.ended_by_itself
+
+    def why_stopped(self) -> str | None:
+        """DSSAT's own words on why a season that stopped early did (None for one that did not); they are
+        read when first asked (it may cost a DSSAT run, see ``DSSATRunner``)."""
+        if not self.stopped_early:
+            return None
+        if self.stop_reason is None:
+            self.stop_reason = self.explain() if self.explain is not None else "DSSAT gave no reason"
+        return self.stop_reason
 
     @property
     def reusable_days(self) -> int:

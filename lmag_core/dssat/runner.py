@@ -8,6 +8,7 @@ files (``RunMode``), and the fallback between them when a run fails. What the tr
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import os
 import re
 import subprocess
@@ -201,7 +202,40 @@ class DSSATRunner:
                 self._set_mode(RunMode(batch=False, trimmed=self.mode.trimmed))
         if warning is not None:
             warnings.warn(warning, RuntimeWarning, stacklevel=2)
+        if season.stopped_early:  # DSSAT's words on why are read only if asked (SimulatedSeason.why_stopped)
+            season.explain = functools.partial(self._stop_words, filex, start, forced_end, treatment)
         return season
+
+    def _stop_words(self, filex: str, start: dt.date, forced_end: dt.date | None, treatment: int) -> str:
+        """DSSAT's own words, in one line, on why this run ended before maturity.
+
+        The run is repeated in a single process first (a batch process holds WARNING.OUT in its buffers,
+        and later runs replace the files): one more DSSAT execution, only for a season that stopped early.
+        """
+        if not self.folder.exists():
+            return "DSSAT's words went with its closed runner"
+        self._stop_server()  # its open files are in this folder (the next run starts a new one)
+        try:
+            self._execute(filex, start, forced_end, treatment, None, batch=False)
+        except DSSATRunError as e:
+            return f"DSSAT's words are not to be had ({str(e).splitlines()[0]})"
+        return self._dssat_words()
+
+    def _dssat_words(self) -> str:
+        """ERROR.OUT and the WARNING.OUT entries that end a simulation (else its last), in one line."""
+        said = []
+        error = self.folder / "ERROR.OUT"
+        if error.exists():
+            said.append(" ".join(error.read_text(errors="replace").split())[-600:])
+        warning = self.folder / "WARNING.OUT"
+        if warning.exists():
+            # entries are blank-line separated, each headed "MODULE  YEAR DOY = yyyy ddd"
+            entries = [" ".join(e.split()) for e in re.split(r"\n\s*\n", warning.read_text(errors="replace"))]
+            entries = [e for e in entries if re.match(r"[A-Z0-9_]+ +YEAR DOY =", e)]
+            ending = [e for e in entries if re.search(r"will end|stop|terminat|error|fail", e, re.IGNORECASE)]
+            said += ending or entries[-1:]
+        text = "; ".join(said) or "DSSAT wrote no warning or error for this run"
+        return re.sub(r"(?<!\S)/\S*/(?=\S)", "", text)  # the runner's folders: file names are enough
 
     def _batch_warning(self, error: DSSATRunError) -> str:
         """What the runner says when a run that failed in the batch process succeeds in a single one."""
