@@ -84,8 +84,8 @@ def test_batched_acting_equals_one_at_a_time(observations, agent):
 @pytest.mark.slow
 def test_lab_recipe_improves_the_greedy_return_of_an_untrained_agent(tmp_path):
     """A short, seeded MLP run on the embedded site: its greedy season beats the untrained agent's."""
-    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=0, episodes=12, eval_every=0,
-                                 learning_starts=200, epsilon_decay_steps=900, buffer_size=5000)
+    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=0, episodes=6, eval_every=0,
+                                 learning_starts=100, epsilon_decay_steps=400, buffer_size=2000)
     before = evaluate(make_agent(config, 9), site="florida", seed=0, reward="RF1").summary.loc["mean", "return"]
     run = train(config, tmp_path / "run", progress=False)
     after = evaluate(load_policy(run, "latest"), site="florida", seed=0, reward="RF1").summary.loc["mean", "return"]
