@@ -23,7 +23,9 @@ def policy_names() -> list[str]:
 def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Policy:
     """A policy from a baseline name, ``"manual"``, an agent folder, a training run folder, or a policy object.
 
-    For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent.
+    For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent, whose files are
+    checked against the pointer's checksums; a missing or damaged file raises
+    :class:`~lmag_core.runs.RunFileError` naming it.
     """
     if isinstance(spec, Policy):
         return spec
@@ -33,15 +35,25 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
         return make_baseline(spec)
     if isinstance(spec, str | os.PathLike):
         path = Path(spec)
-        folder = path if runs.is_agent_folder(path) else runs.agent_folder(path, which) if path.is_dir() else None
-        if folder is None:
+        if not runs.is_agent_folder(path) and not path.is_dir():
             raise FileNotFoundError(
                 f"unknown policy {os.fspath(spec)!r}: not a baseline ({', '.join(BASELINES)}), {MANUAL!r}, "
                 "or an agent or run folder"
             )
         from .agents.policy import Agent
 
-        agent = Agent.load(folder)
+        if runs.is_agent_folder(path):
+            agent = Agent.load(path)
+        else:  # a run folder: the pointer's checksums are checked, then the agent is loaded
+            other = "latest" if which == "best" else "best"
+            todo = (f"try the run's {other} checkpoint (--checkpoint {other}), or resume the run "
+                    "(lmag train --resume) to write a new one")
+            try:
+                agent = Agent.load(runs.agent_folder(path, which))
+            except runs.RunFileError as err:
+                about_checkpoint = err.path in {path / p for p in runs.POINTERS.values()} or \
+                    path / runs.CHECKPOINTS in err.path.parents
+                raise (err.with_todo(todo) if about_checkpoint else err) from None
         agent.name = name or path.resolve().name
         return agent
     raise TypeError(f"cannot use {type(spec).__name__} as a policy: give a baseline name, {MANUAL!r}, "

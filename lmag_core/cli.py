@@ -10,13 +10,19 @@ Examples::
     lmag baseline --site florida-1982
     lmag data download
 
-Bad arguments (unknown site, bad reward weights, ...) exit with status 2 and a one-line message.
+Bad arguments (unknown site, bad reward weights, ...) exit with status 2 and a one-line message; a run that
+cannot be used (a damaged or missing file, a run another process holds) exits with status 1 and a line
+``lmag <command>: error: <file>: <what is wrong>; <what to do>`` (docs/faults.md). ``--resume`` keeps the
+run's settings: flags that would change them are refused, and ``--episodes`` sets its new length.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
+import warnings
 from pathlib import Path
 
 from lmag_core.errors import LmagError
@@ -47,6 +53,34 @@ def _check_reward(reward: str) -> str:
     return reward
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer of at least 1 (a bad one is a usage error, exit status 2)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def _check_out(out: str | None) -> None:
+    """``--out NAME`` of evaluate/baseline: a file name (NAME.csv, NAME.md) in a folder that can be written."""
+    if out is None:
+        return
+    path = Path(out)
+    if out.endswith(("/", os.sep)) or path.name in ("", ".", "..") or path.is_dir():
+        raise _UsageError(f"--out {out!r} is a folder; give a file name without extension, "
+                          f"e.g. --out {Path(out) / 'evaluation'} (writes evaluation.csv and evaluation.md)")
+    folder = path.absolute().parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)  # where the results go: made now, not after the evaluation
+    except OSError as err:
+        raise _UsageError(f"--out {out!r}: cannot make its folder {folder} ({err.strerror})") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise _UsageError(f"--out {out!r}: cannot write in {folder}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from lmag_core.agents.dqn import AGENTS, ENV_MODES, DQNConfig
     from lmag_core.agents.lm_qnetwork import MODES
@@ -66,24 +100,24 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(MLP: batch 1024, update every 4, target copy every 120).")
     t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its latest checkpoint")
     t.add_argument("--config", metavar="FILE", help="the DQNConfig in FILE (JSON) instead of --site/--reward/--agent; other flags still apply")
-    t.add_argument("--site", default=defaults.site, help="site (default %(default)s)")
+    t.add_argument("--site", help=f"site (default {defaults.site})")
     t.add_argument("--weather", default=None, help="fixed, historical or generated (default: the site's)")
-    t.add_argument("--reward", default=defaults.reward, help="training reward preset RF1..RF5 (default %(default)s)")
+    t.add_argument("--reward", help=f"training reward preset RF1..RF5 (default {defaults.reward})")
     t.add_argument("--weights", help="custom reward weights 'w1,w2,w3[,w4]' (overrides --reward)")
-    t.add_argument("--env-mode", default=defaults.env_mode, choices=ENV_MODES,
-                   help="what the agent controls (default %(default)s)")
-    t.add_argument("--agent", default=defaults.agent, choices=AGENTS, help="Q-network (default %(default)s)")
-    t.add_argument("--recipe", default=defaults.recipe, choices=list(RECIPES),
+    t.add_argument("--env-mode", choices=ENV_MODES, help=f"what the agent controls (default {defaults.env_mode})")
+    t.add_argument("--agent", choices=AGENTS, help=f"Q-network (default {defaults.agent})")
+    t.add_argument("--recipe", choices=list(RECIPES),
                    help="hyperparameters: 'paper' (the paper's reference code) or 'lab' (learns in lab time; "
-                        "docs/training.md) (default %(default)s)")
+                        f"docs/training.md) (default {defaults.recipe})")
     t.add_argument("--mode", default=None, choices=MODES, help=f"LM training mode (default {defaults.lm.mode})")
     t.add_argument("--top-k", type=int, default=None, help="trainable top layers in top-k mode")
     t.add_argument("--encoder", default=None, help=f"LM encoder name or folder (default {defaults.lm.encoder})")
     t.add_argument("--hidden", default=None, help="MLP hidden sizes, e.g. 256,256,256,256,256")
-    t.add_argument("--episodes", type=int, default=None, help=f"training seasons (default {defaults.episodes})")
+    t.add_argument("--episodes", type=_positive_int, default=None,
+                   help=f"training seasons (default {defaults.episodes}; with --resume: the run's new length)")
     t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
-    t.add_argument("--n-envs", type=int, default=None, help="parallel environments (subprocesses when > 1)")
-    t.add_argument("--max-episode-steps", type=int, default=None, help="truncate seasons (for quick tests)")
+    t.add_argument("--n-envs", type=_positive_int, default=None, help="parallel environments (subprocesses when > 1)")
+    t.add_argument("--max-episode-steps", type=_positive_int, default=None, help="truncate seasons (for quick tests)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any other DQNConfig field, e.g. --set batch_size=64 --set double_dqn=true --set lm.pooling=cls")
     t.add_argument("--out", help="run folder (default runs/<site>__<reward>__<agent>__<seed>__<time>)")
@@ -109,11 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--site", default=None, help="site (default: the run's, else florida-1982)")
     p.add_argument("--weather", default=None, help="fixed, historical or generated (default: the site's)")
-    p.add_argument("--episodes", type=int, default=1, help="seasons (default %(default)s)")
+    p.add_argument("--episodes", type=_positive_int, default=1, help="seasons (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first season (default %(default)s)")
     p.add_argument("--reward", default=None, help="also report the return under this reward (preset or weights)")
-    p.add_argument("--max-episode-steps", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--out", help="write <out>.csv, <out>_summary.csv and <out>.md")
+    p.add_argument("--max-episode-steps", type=_positive_int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--out", help="write <out>.csv and <out>.md (a file name, checked before evaluating)")
 
 
 def _train(args) -> int:
@@ -123,23 +157,43 @@ def _train(args) -> int:
     from lmag_core.training import train
 
     if args.resume:
-        if not runs.is_run_folder(args.resume):
-            raise _UsageError(f"{args.resume} is not a run folder (no {runs.CONFIG_FILE})")
-        run = train(resume=args.resume, episodes=args.episodes, progress=not args.no_progress)
-        print(run)
-        return 0
+        return _resume(args)
     if args.config:
+        if args.agent or args.recipe:
+            raise _UsageError("--agent and --recipe pick the values --config FILE already holds; drop them, or "
+                              "change the file (or --set agent=...)")
         try:
             values = DQNConfig.from_json(args.config).to_dict()
         except ConfigError as err:
             raise _UsageError(str(err)) from None
     else:
-        values = DQNConfig.for_agent(args.agent, args.recipe).to_dict()  # the recipe's values for the agent
-        values.update({"site": args.site, "env_mode": args.env_mode})
-        values["reward"] = _check_reward(args.weights if args.weights else args.reward)
-    optional = {"weather": args.weather, "episodes": args.episodes, "seed": args.seed, "n_envs": args.n_envs,
-                "max_episode_steps": args.max_episode_steps}
-    values.update({k: v for k, v in optional.items() if v is not None})
+        defaults = DQNConfig()
+        values = DQNConfig.for_agent(args.agent or defaults.agent, args.recipe or defaults.recipe).to_dict()
+    _apply_flags(values, args)
+    _check_site(values["site"], values["weather"])
+    try:
+        config = DQNConfig.from_dict(values)
+    except ConfigError as err:
+        raise _UsageError(str(err)) from None
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise _UsageError(f"--out {args.out} is a file; give a folder for the run")
+    if args.out and runs.holds_run(args.out):
+        raise _UsageError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
+    try:
+        run = train(config, args.out, progress=not args.no_progress)
+    except ConfigError as err:  # the agent cannot be built (e.g. --top-k beyond the encoder's layers)
+        raise _UsageError(str(err)) from None
+    print(run)
+    return 0
+
+
+def _apply_flags(values: dict, args) -> dict:
+    """``values`` (a DQNConfig dict) with the settings the train flags give; a flag not given changes nothing."""
+    reward = args.weights or args.reward
+    given = {"site": args.site, "env_mode": args.env_mode, "weather": args.weather,
+             "reward": _check_reward(reward) if reward else None, "episodes": args.episodes, "seed": args.seed,
+             "n_envs": args.n_envs, "max_episode_steps": args.max_episode_steps}
+    values.update({k: v for k, v in given.items() if v is not None})
     lm = {"mode": args.mode, "top_k": args.top_k, "encoder": args.encoder}
     values["lm"].update({k: v for k, v in lm.items() if v is not None})
     if args.hidden:
@@ -149,14 +203,44 @@ def _train(args) -> int:
             raise _UsageError(f"--hidden must be integers like 256,256,256, got {args.hidden!r}") from None
     for item in args.set:
         _set_value(values, item)
-    _check_site(values["site"], values["weather"])
+    return values
+
+
+def _resume(args) -> int:
+    """``train --resume RUN``: the run's own settings; flags that would change them are refused."""
+    import copy
+
+    from lmag_core import runs
+    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.errors import ConfigError
+    from lmag_core.training import read_config, train
+
+    if not runs.is_run_folder(args.resume):
+        raise _UsageError(f"{args.resume} is not a run folder (no {runs.CONFIG_FILE})")
+    if args.config:
+        raise _UsageError(f"--config cannot change a run: --resume {args.resume} uses its own config.json")
+    if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise _UsageError(f"--out cannot move a run: --resume {args.resume} continues it in its own folder")
+    config = read_config(args.resume)
+    saved = config.to_dict()
+    asked = _apply_flags(copy.deepcopy(saved), args)
+    asked.update({"agent": args.agent or saved["agent"], "recipe": args.recipe or saved["recipe"],
+                  "episodes": saved["episodes"]})
     try:
-        config = DQNConfig.from_dict(values)
+        asked = DQNConfig.from_dict(asked).to_dict()
     except ConfigError as err:
         raise _UsageError(str(err)) from None
-    if args.out and runs.is_run_folder(args.out):
-        raise _UsageError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-    run = train(config, args.out, progress=not args.no_progress)
+    changes = [f"{key} {saved[key]!r} -> {asked[key]!r}" for key in saved if key != "lm" and asked[key] != saved[key]]
+    changes += [f"lm.{key} {saved['lm'][key]!r} -> {value!r}" for key, value in asked["lm"].items()
+                if value != saved["lm"][key]]
+    if changes:
+        raise _UsageError(f"--resume continues {args.resume} with the settings it was started with; these flags "
+                          f"would change them: {', '.join(changes)}. Drop them, or start a new run with --out "
+                          "(only --episodes may change on resume)")
+    try:
+        run = train(resume=args.resume, episodes=args.episodes, progress=not args.no_progress)
+    except ConfigError as err:  # e.g. --episodes fewer than the run has done
+        raise _UsageError(str(err)) from None
     print(run)
     return 0
 
@@ -192,24 +276,28 @@ def _write(result_table, args, markdown: str, frame=None) -> None:
 
 def _evaluate(args) -> int:
     from lmag_core import runs
-    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.agents.policy import Agent
     from lmag_core.baselines import BASELINES
     from lmag_core.catalog import load_policy
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
+    from lmag_core.training import read_config
 
-    trained = DQNConfig.from_json(Path(args.policy) / runs.CONFIG_FILE) if runs.is_run_folder(args.policy) else None
+    _check_out(args.out)
+    if args.noise and args.noise != "table6":
+        raise _UsageError(f"--noise must be 'table6', not {args.noise!r}")
+    if args.policy not in BASELINES and not Path(args.policy).is_dir():
+        raise _UsageError(f"--policy {args.policy!r} is neither a baseline ({', '.join(BASELINES)}) nor a folder")
+    trained = read_config(args.policy) if runs.is_run_folder(args.policy) else None
     site = args.site or (trained.site if trained else "florida-1982")
     mode = trained.env_mode if trained else "all"  # what the agent controls, as in training
     _check_site(site, args.weather)
     if args.reward:
         _check_reward(args.reward)
-    if args.policy not in BASELINES and not Path(args.policy).is_dir():
-        raise _UsageError(f"--policy {args.policy!r} is neither a baseline ({', '.join(BASELINES)}) nor a folder")
     policy = load_policy(args.policy, args.checkpoint)
+    if isinstance(policy, Agent):
+        _check_layers(policy, args.policy, trained.site if trained else None, site, args.weather, mode)
     name = args.policy if args.policy in BASELINES else Path(args.policy).name
     if args.noise:
-        if args.noise != "table6":
-            raise _UsageError(f"--noise must be 'table6', not {args.noise!r}")
         table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
                             seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
                             max_episode_steps=args.max_episode_steps, mode=mode)
@@ -221,10 +309,28 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _check_layers(agent, policy: str, trained_site: str | None, site: str, weather: str | None, mode: str) -> None:
+    """An agent reads a fixed number of soil layers: the site must have as many (one probe season tells)."""
+    from lmag_core.evaluation import make_eval_env
+
+    env = make_eval_env(site, weather, mode)
+    try:
+        n_layers = env.unwrapped.n_layers
+    finally:
+        env.close()
+    if n_layers != agent.n_layers:
+        where = f" on {trained_site}" if trained_site else ""
+        other = f" (e.g. {trained_site})" if trained_site else ""
+        raise _UsageError(f"{policy} was trained{where} for a soil of {agent.n_layers} layers, but site {site!r} "
+                          f"has {n_layers}: evaluate it on a site with {agent.n_layers} soil layers{other}, or "
+                          f"train an agent on {site}")
+
+
 def _baseline(args) -> int:
     from lmag_core.baselines import available_baselines, make_baseline
     from lmag_core.evaluation import compare, evaluate, to_markdown
 
+    _check_out(args.out)
     site = args.site or "florida-1982"
     _check_site(site, args.weather)
     if args.reward:
@@ -248,8 +354,25 @@ COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "data
 
 
 def main(argv: list[str] | None = None) -> int:
+    from lmag_core.runs import RunWarning
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    show = warnings.showwarning
+
+    def one_line(message, category, *rest, **kw) -> None:  # a run's warnings as "lmag train: warning: ..."
+        if issubclass(category, RunWarning):
+            print(f"lmag {args.command}: warning: {message}", file=sys.stderr)
+        else:
+            show(message, category, *rest, **kw)
+
+    warnings.showwarning = one_line
+    notes = logging.StreamHandler(sys.stderr)  # the library's notes, e.g. a resumed run's new length
+    notes.setFormatter(logging.Formatter(f"lmag {args.command}: note: %(message)s"))
+    log = logging.getLogger("lmag")
+    level = log.level
+    log.addHandler(notes)
+    log.setLevel(logging.INFO)
     try:
         return COMMANDS[args.command](args)
     except _UsageError as err:
@@ -258,6 +381,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(1, f"lmag {args.command}: error: {err}\n")
     except KeyboardInterrupt:
         return 130
+    finally:
+        warnings.showwarning = show
+        log.removeHandler(notes)
+        log.setLevel(level)
 
 
 if __name__ == "__main__":

@@ -1,17 +1,30 @@
-"""The run folder: its layout, its logs, atomic writes and checkpoint pointers (one place; no torch here).
+"""The run folder: its layout, its logs, atomic writes, checkpoint pointers and the lock (one place; no torch here).
 
 A training run is a folder::
 
     runs/<site>__<reward>__<agent>__<seed>__<time>/
         config.json              the DQNConfig that made the run (loading rejects unknown keys)
+        run.json                 {"run_id": <random hex>}: the run's identity, named by its pointers
         episodes.jsonl           one line per finished training season
         evaluations.jsonl        greedy evaluations (when the config's eval_every > 0)
-        latest.json, best.json   pointers {"checkpoint": "<folder>"}, each replaced atomically
+        latest.json, best.json   pointers to checkpoint folders, each replaced atomically
         checkpoints/<folder>/    agent/ (agent.json + safetensors) and, for 'latest', the learner's state
+        lock                     while a process trains the run: its pid (an flock held by that process)
+
+A pointer is ``{"checkpoint": <folder>, "run_id": ..., "episodes_done": n, "files": {<path>: <sha256>}}``:
+the folder's name (only a folder directly inside this run's ``checkpoints/``) and the checksum of every
+file in it. ``latest.json`` also keeps the checkpoint before it as ``"previous"``, so that a resume whose
+latest checkpoint is damaged falls back to it. :func:`verify_checkpoint` checks a pointer against its
+folder; a pointer with another run's id, a path out of ``checkpoints/`` or a file whose checksum differs is
+refused with a :class:`RunFileError` that names the file and what to do.
 
 A checkpoint folder is written under a temporary name and renamed; a pointer is written to a temporary file
 and ``os.replace``d, so a kill at any moment leaves the previous checkpoint usable. An *agent folder* is the
 ``agent/`` part alone (``agent.json`` plus weights): what ``save`` writes and ``load_policy`` reads.
+
+:func:`lock` makes one process at a time the run's writer (``fcntl.flock`` on ``lock``: the kernel releases
+it when the holder dies, so a killed run's lock is stale, not stuck). Runs written before run.json and
+checksums existed (legacy pointers ``{"checkpoint": <folder>}``) still load; resuming one adds them.
 
 Training (:mod:`lmag_core.training`), the ``lmag`` command, :func:`lmag_core.catalog.load_policy` and the
 lab's training monitor all go through this module.
@@ -19,15 +32,24 @@ lab's training monitor all go through this module.
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import os
+import secrets
+import shlex
 import shutil
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from .errors import LmagError
+
 CONFIG_FILE = "config.json"
+RUN_FILE = "run.json"
+LOCK_FILE = "lock"
 EPISODE_LOG = "episodes.jsonl"
 EVAL_LOG = "evaluations.jsonl"
 CHECKPOINTS = "checkpoints"
@@ -35,6 +57,27 @@ POINTERS = {"latest": "latest.json", "best": "best.json"}
 AGENT_DIR = "agent"  # inside a checkpoint folder
 AGENT_FILE = "agent.json"  # marks an agent folder
 TMP_PREFIX = ".tmp-"
+STALE_LOCK_WAIT_S = 5.0  # how long a lock whose recorded holder has died may stay held (by its child processes)
+
+
+class RunFileError(LmagError):
+    """A run or agent file that is missing, damaged or not this run's: the message names it and what to do."""
+
+    def __init__(self, path: str | Path, problem: str, todo: str = "") -> None:
+        self.path, self.problem, self.todo = Path(path), problem, todo
+        super().__init__(f"{path}: {problem}" + (f"; {todo}" if todo else ""))
+
+    def with_todo(self, todo: str) -> RunFileError:
+        """The same error with another piece of advice."""
+        return RunFileError(self.path, self.problem, todo)
+
+
+class RunLockedError(LmagError):
+    """The run folder is held by another process (a training session)."""
+
+
+class RunWarning(UserWarning):
+    """Something a run recovered from, e.g. a damaged checkpoint that a resume fell back from."""
 
 
 def run_name(config) -> str:
@@ -51,6 +94,21 @@ def write_atomic(path: str | Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def damaged(path: str | Path, err: BaseException, todo: str = "") -> RunFileError:
+    """The RunFileError of a file that could not be read (``err``: what the reader raised)."""
+    if isinstance(err, FileNotFoundError):
+        return RunFileError(path, "missing", todo)
+    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    return RunFileError(path, f"damaged or not the expected file ({type(err).__name__}: {text[:200]})", todo)
+
+
+def _read_json(path: Path, todo: str) -> object:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise damaged(path, err, todo) from None
+
+
 # -- what a folder is ------------------------------------------------------------------------------------
 def is_run_folder(path: str | Path) -> bool:
     return (Path(path) / CONFIG_FILE).is_file()
@@ -58,6 +116,78 @@ def is_run_folder(path: str | Path) -> bool:
 
 def is_agent_folder(path: str | Path) -> bool:
     return (Path(path) / AGENT_FILE).is_file()
+
+
+def is_started(run_dir: str | Path) -> bool:
+    """Whether a run folder holds progress: a pointer, a logged episode or a checkpoint folder.
+
+    A folder with only ``config.json`` (a start that failed before its first season) is not started, so a
+    new run may take it over.
+    """
+    run_dir = Path(run_dir)
+    if any((run_dir / p).exists() for p in POINTERS.values()) or read_log(run_dir) or read_log(run_dir, EVAL_LOG):
+        return True
+    root = run_dir / CHECKPOINTS
+    return root.is_dir() and any(not c.name.startswith(TMP_PREFIX) for c in root.iterdir())
+
+
+def holds_run(path: str | Path) -> bool:
+    """A run folder with progress (a new run must not overwrite it; ``--resume`` continues it)."""
+    return is_run_folder(path) and is_started(path)
+
+
+# -- identity --------------------------------------------------------------------------------------------
+def run_id(run_dir: str | Path) -> str | None:
+    """The run's id from ``run.json``; None for a run made before run.json existed."""
+    path = Path(run_dir) / RUN_FILE
+    if not path.exists():
+        return None
+    data = _read_json(path, "the run's checkpoints cannot be checked without it: restore it from a copy")
+    if not isinstance(data, dict) or not isinstance(data.get("run_id"), str):
+        raise RunFileError(path, "has no run_id", "restore it from a copy")
+    return data["run_id"]
+
+
+def start_run(run_dir: str | Path) -> str:
+    """Give a new run folder its identity (``run.json``) and ``checkpoints/``; clears a failed start's leftovers."""
+    run_dir = Path(run_dir)
+    if is_started(run_dir):
+        raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
+    root = run_dir / CHECKPOINTS
+    _remove(root)
+    root.mkdir(parents=True)
+    return _write_run_file(run_dir, secrets.token_hex(8), "created")
+
+
+def _write_run_file(run_dir: Path, new_id: str, event: str) -> str:
+    write_atomic(run_dir / RUN_FILE, json.dumps({"run_id": new_id, event: time.strftime("%Y-%m-%dT%H:%M:%S")}) + "\n")
+    return new_id
+
+
+def adopt(run_dir: str | Path) -> str:
+    """A run made before run.json: give it an id and checksum its pointers as they are (when resumed).
+
+    run.json is written last, so an interrupted adoption is simply done again. A pointer that cannot be read
+    is left as it is (and then refused as not this run's).
+    """
+    run_dir = Path(run_dir)
+    existing = run_id(run_dir)
+    if existing is not None:
+        return existing
+    new_id = secrets.token_hex(8)
+    adopted = {}
+    for which, name in POINTERS.items():
+        if (run_dir / name).is_file():
+            try:
+                entries = checkpoint_entries(run_dir, which, check_id=False)
+                for entry in entries:
+                    entry["files"] = checksums(_folder(run_dir, entry, run_dir / name))
+            except RunFileError:
+                continue
+            adopted[which] = entries
+    for which, entries in adopted.items():
+        _write_pointer(run_dir, which, new_id, entries[0], entries[1] if len(entries) > 1 else None)
+    return _write_run_file(run_dir, new_id, "adopted")
 
 
 # -- logs ------------------------------------------------------------------------------------------------
@@ -73,11 +203,13 @@ def read_log(path: str | Path, log: str = EPISODE_LOG) -> list[dict]:
     if not path.is_file():
         return []
     rows = []
-    for line in path.read_text().splitlines():
+    for line in path.read_text(errors="replace").splitlines():
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:  # the line a killed process was writing
             continue
+        if isinstance(row, dict):
+            rows.append(row)
     return rows
 
 
@@ -90,21 +222,246 @@ def cut_logs(run_dir: str | Path, episodes_done: int) -> None:
     """Drop log rows of episodes after a checkpoint, so that a resumed run logs every episode exactly once."""
     for log in (EPISODE_LOG, EVAL_LOG):
         path = log_path(run_dir, log)
-        rows = [r for r in read_log(path) if r["episode"] < episodes_done]
-        write_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
+        if not path.is_file():
+            continue
+        rows = [r for r in read_log(path) if isinstance(r.get("episode"), int) and r["episode"] < episodes_done]
+        text = "".join(json.dumps(r) + "\n" for r in rows)
+        if text != path.read_text(errors="replace"):
+            write_atomic(path, text)
+
+
+# -- the lock --------------------------------------------------------------------------------------------
+_HELD: set[int] = set()  # lock descriptors this process holds; a forked child closes its copies
+
+
+def _close_held_in_child() -> None:
+    for fd in _HELD:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_close_held_in_child)  # environment workers must not keep a run locked
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _holder(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else {}
+
+
+@contextmanager
+def lock(run_dir: str | Path) -> Iterator[Path]:
+    """Hold the run folder for this process (training holds it for the whole session).
+
+    Another process holding it raises :class:`RunLockedError`, naming that process. The lock is an ``flock``
+    on ``<run>/lock``, which also records the holder's pid and command; the kernel drops it when the holder
+    dies, so the lock of a killed process is taken over (after a short wait for its child processes).
+    """
+    run_dir = Path(run_dir)
+    path = run_dir / LOCK_FILE
+    deadline = time.monotonic() + STALE_LOCK_WAIT_S
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            holder = _holder(path)
+            pid = holder.get("pid")
+            if pid is not None and not _alive(pid) and time.monotonic() < deadline:
+                time.sleep(0.1)  # its holder has died; the workers it forked are exiting
+                continue
+            raise RunLockedError(_locked_message(run_dir, holder)) from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file between our open and our flock: take the new one
+    _HELD.add(fd)
+    try:
+        os.ftruncate(fd, 0)
+        program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+        program = "lmag" if sys.argv and sys.argv[0].endswith(os.path.join("lmag_core", "cli.py")) else program
+        command = shlex.join([program, *sys.argv[1:]])
+        os.write(fd, (json.dumps({"pid": os.getpid(), "command": command,
+                                  "since": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n").encode())
+        yield path
+    finally:
+        _HELD.discard(fd)
+        try:
+            os.unlink(path)  # while still holding it: a waiting process then finds the file gone and retries
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+
+
+def _locked_message(run_dir: Path, holder: dict) -> str:
+    pid = holder.get("pid")
+    if pid is None:
+        return f"{run_dir} is in use by another process (its lock file {run_dir / LOCK_FILE} is held)"
+    who = f"process {pid} ({holder.get('command', '?')}, since {holder.get('since', '?')})"
+    if not _alive(pid):
+        return (f"{run_dir} is still locked by the child processes of {who}, which has ended; "
+                "try again when they have exited")
+    return f"{run_dir} is in use by {who}; wait for it to finish or stop it (kill {pid}), then try again"
 
 
 # -- checkpoints -----------------------------------------------------------------------------------------
-def checkpoint_dir(run_dir: str | Path, which: str = "latest") -> Path:
-    """The checkpoint folder that ``latest.json`` or ``best.json`` points to (best falls back to latest)."""
+def checksums(folder: str | Path) -> dict[str, str]:
+    """The sha256 of every file below ``folder``, by path relative to it (``agent/model.safetensors``)."""
+    folder = Path(folder)
+    out = {}
+    for path in [folder, *sorted(folder.rglob("*"))]:
+        if path.is_symlink():
+            raise RunFileError(path, "is a symbolic link; a checkpoint holds only its own files",
+                               "remove the link or restore the folder from a copy")
+        if path.is_file():
+            digest = hashlib.sha256()
+            with path.open("rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    digest.update(block)
+            out[path.relative_to(folder).as_posix()] = digest.hexdigest()
+    return out
+
+
+def _pointer_todo(run_dir: Path) -> str:
+    return (f"restore it from a copy, or start a new run (lmag train --out <new folder>); "
+            f"the checkpoints it may name are in {run_dir / CHECKPOINTS}")
+
+
+def _check_entry(entry: object, path: Path, run_dir: Path) -> dict:
+    if not isinstance(entry, dict) or not isinstance(entry.get("checkpoint"), str):
+        raise RunFileError(path, "is not a checkpoint pointer (no \"checkpoint\" folder name)", _pointer_todo(run_dir))
+    name = entry["checkpoint"]
+    if (not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name
+            or name.startswith(TMP_PREFIX) or Path(name).is_absolute()):
+        raise RunFileError(path, f"names {name!r}, which is not a checkpoint folder of this run",
+                           _pointer_todo(run_dir))
+    files = entry.get("files")
+    if files is not None and not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+        raise RunFileError(path, "has a malformed \"files\" table", _pointer_todo(run_dir))
+    return entry
+
+
+def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict | None:
+    """The pointer ``which`` ('latest' or 'best') as a dict, checked; None when the run has none.
+
+    ``check_id``: the pointer must carry this run's id and checksums (unless the run predates run.json).
+    """
     run_dir = Path(run_dir)
     if which not in POINTERS:
         raise ValueError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
+    path = run_dir / POINTERS[which]
+    if not path.exists():
+        return None
+    data = _check_entry(_read_json(path, _pointer_todo(run_dir)), path, run_dir)
+    if data.get("previous") is not None:
+        _check_entry(data["previous"], path, run_dir)
+    expected = run_id(run_dir) if check_id else None
+    if expected is not None and data.get("run_id") != expected:
+        found = data.get("run_id")
+        problem = (f"belongs to another run (run_id {found}, this run is {expected})" if found
+                   else "has no run_id: it was not written by this run's training")
+        raise RunFileError(path, problem, _pointer_todo(run_dir))
+    if expected is not None and data.get("files") is None:
+        raise RunFileError(path, "has no checksums: it was not written by this run's training",
+                           _pointer_todo(run_dir))
+    return data
+
+
+def checkpoint_entries(run_dir: str | Path, which: str = "latest", check_id: bool = True) -> list[dict]:
+    """The checkpoints a pointer names, newest first: its own and (for 'latest') the previous one."""
+    data = read_pointer(run_dir, which, check_id)
+    if data is None:
+        return []
+    previous = data.pop("previous", None)
+    data.pop("run_id", None)
+    return [data, *([previous] if previous else [])]
+
+
+def _folder(run_dir: Path, entry: dict, pointer: Path) -> Path:
+    """The folder an entry names, which must lie directly inside this run's ``checkpoints/`` (no links)."""
+    root = run_dir / CHECKPOINTS
+    folder = root / entry["checkpoint"]
+    if root.is_symlink() or folder.is_symlink():
+        raise RunFileError(pointer, f"names {folder}, a symbolic link; a run loads only its own checkpoints",
+                           _pointer_todo(run_dir))
+    if folder.resolve().parent != root.resolve():
+        raise RunFileError(pointer, f"names {folder}, which lies outside {root}", _pointer_todo(run_dir))
+    if not folder.is_dir():
+        raise RunFileError(folder, f"missing (named by {pointer.name})",
+                           "restore it from a copy, or start a new run (lmag train --out <new folder>)")
+    return folder
+
+
+def _resolve(run_dir: Path, which: str) -> tuple[str, list[dict]]:
+    """The pointer that serves ``which`` (best falls back to latest) and its entries."""
+    if which not in POINTERS:
+        raise ValueError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
     for name in ((which, "latest") if which == "best" else (which,)):
-        pointer = run_dir / POINTERS[name]
-        if pointer.is_file():
-            return run_dir / CHECKPOINTS / json.loads(pointer.read_text())["checkpoint"]
+        entries = checkpoint_entries(run_dir, name)
+        if entries:
+            return name, entries
     raise FileNotFoundError(f"{run_dir} has no {which} checkpoint (no {POINTERS[which]}); is it a training run?")
+
+
+def checkpoint_dir(run_dir: str | Path, which: str = "latest") -> Path:
+    """The checkpoint folder that ``latest.json`` or ``best.json`` points to (best falls back to latest).
+
+    The pointer is checked (a folder of this run, this run's id) but the files are not: see verify_checkpoint.
+    """
+    run_dir = Path(run_dir)
+    name, entries = _resolve(run_dir, which)
+    return _folder(run_dir, entries[0], run_dir / POINTERS[name])
+
+
+def verify_checkpoint(run_dir: str | Path, which: str = "latest", entry: dict | None = None,
+                      under: str = "") -> Path:
+    """The checkpoint folder of ``which`` (or of one of its ``entry``s), its files checked against the pointer.
+
+    ``under`` limits the check to a subfolder (``agent``: what evaluation loads). A missing or changed file
+    raises :class:`RunFileError` naming it. A legacy pointer (no checksums) is returned unchecked.
+    """
+    run_dir = Path(run_dir)
+    name, entries = _resolve(run_dir, which) if entry is None else (which, [entry])
+    pointer = run_dir / POINTERS[name]
+    entry = entries[0]
+    folder = _folder(run_dir, entry, pointer)
+    expected = entry.get("files")
+    if expected is None:
+        return folder
+    prefix = f"{under.strip('/')}/" if under else ""
+    expected = {k: v for k, v in expected.items() if k.startswith(prefix)}
+    actual = checksums(folder / under) if under else checksums(folder)
+    actual = {f"{prefix}{k}": v for k, v in actual.items()} if under else actual
+    todo = ("lmag train --resume falls back to the previous checkpoint; to evaluate, try the other checkpoint "
+            "(--checkpoint latest or best)")
+    for rel, digest in expected.items():
+        if rel not in actual:
+            raise RunFileError(folder / rel, f"missing from the checkpoint {pointer.name} names", todo)
+        if actual[rel] != digest:
+            raise RunFileError(folder / rel, f"damaged: its checksum differs from the one {pointer.name} recorded",
+                               todo)
+    if not expected:
+        raise RunFileError(folder / under, f"{pointer.name} records no files here", todo)
+    return folder
 
 
 def has_checkpoint(run_dir: str | Path, which: str = "latest") -> bool:
@@ -112,15 +469,32 @@ def has_checkpoint(run_dir: str | Path, which: str = "latest") -> bool:
 
 
 def agent_folder(run_dir: str | Path, which: str = "best") -> Path:
-    """The agent folder of a run's ``best`` or ``latest`` checkpoint."""
-    return checkpoint_dir(run_dir, which) / AGENT_DIR
+    """The agent folder of a run's ``best`` or ``latest`` checkpoint, its files checked against the pointer."""
+    return verify_checkpoint(run_dir, which, under=AGENT_DIR) / AGENT_DIR
+
+
+def _write_pointer(run_dir: Path, which: str, rid: str | None, entry: dict, previous: dict | None) -> None:
+    data = {"checkpoint": entry["checkpoint"], **({"run_id": rid} if rid else {}),
+            **{k: v for k, v in entry.items() if k not in ("checkpoint", "previous", "run_id")}}
+    if previous:
+        data["previous"] = {k: v for k, v in previous.items() if k not in ("previous", "run_id")}
+    write_atomic(run_dir / POINTERS[which], json.dumps(data, indent=1) + "\n")
+
+
+def point(run_dir: str | Path, which: str, entry: dict) -> None:
+    """Point ``which`` at ``entry`` alone (e.g. the good previous checkpoint a resume fell back to)."""
+    run_dir = Path(run_dir)
+    _write_pointer(run_dir, which, run_id(run_dir), entry, None)
 
 
 @contextmanager
-def new_checkpoint(run_dir: str | Path, which: str, folder: str) -> Iterator[Path]:
+def new_checkpoint(run_dir: str | Path, which: str, folder: str, *, keep_previous: bool = False,
+                   **info) -> Iterator[Path]:
     """Yield a temporary folder to fill; on success rename it to ``checkpoints/<folder>`` and point ``which`` at it.
 
-    Checkpoint folders no pointer names any more are then removed. A failure leaves the previous checkpoint.
+    The pointer records the checksum of every file and ``info`` (e.g. ``episodes_done``); with
+    ``keep_previous`` it also keeps the checkpoint it pointed at before as ``previous``. Checkpoint folders no
+    pointer names any more are then removed. A failure leaves the previous checkpoint.
     """
     run_dir = Path(run_dir)
     root = run_dir / CHECKPOINTS
@@ -130,18 +504,39 @@ def new_checkpoint(run_dir: str | Path, which: str, folder: str) -> Iterator[Pat
     tmp.mkdir(parents=True)
     try:
         yield tmp
+        files = checksums(tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if final.exists():
-        shutil.rmtree(final)
+    previous = None
+    if keep_previous:
+        try:
+            old = checkpoint_entries(run_dir, which)
+        except RunFileError:
+            old = []  # a damaged pointer keeps nothing
+        old = [e for e in old if e["checkpoint"] != folder]  # the folder about to be replaced
+        previous = old[0] if old else None
+    _remove(final)
     os.rename(tmp, final)
-    write_atomic(run_dir / POINTERS[which], json.dumps({"checkpoint": folder}) + "\n")
+    _write_pointer(run_dir, which, run_id(run_dir), {"checkpoint": folder, **info, "files": files}, previous)
     _remove_unreferenced(run_dir)
 
 
 def _remove_unreferenced(run_dir: Path) -> None:
-    keep = {json.loads((run_dir / p).read_text())["checkpoint"] for p in POINTERS.values() if (run_dir / p).is_file()}
+    keep = set()
+    for which in POINTERS:
+        try:
+            keep |= {e["checkpoint"] for e in checkpoint_entries(run_dir, which, check_id=False)}
+        except RunFileError:
+            return  # a pointer that cannot be read: remove nothing
     for child in (run_dir / CHECKPOINTS).iterdir():
         if child.name not in keep and not child.name.startswith(TMP_PREFIX):
-            shutil.rmtree(child, ignore_errors=True)
+            _remove(child)
+
+
+def _remove(path: Path) -> None:
+    """Remove a checkpoint folder; a link is removed itself, never what it points to."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.exists():
+        shutil.rmtree(path, ignore_errors=True)

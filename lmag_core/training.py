@@ -21,6 +21,13 @@ seen, so every episode appears exactly once. Seasons in progress at the kill are
 (the environments are reseeded from the episode count), so a resumed run is a valid continuation but not
 bit-identical to an uninterrupted one.
 
+Faults (docs/faults.md): the config, the site and the agent are built before the run folder is written, so a
+bad setting leaves nothing behind; a session holds the folder's lock (:func:`lmag_core.runs.lock`), so a
+second one is refused. The pointer of a checkpoint carries the checksum of each of its files; a resume whose
+latest checkpoint is damaged falls back to the previous one (a :class:`~lmag_core.runs.RunWarning` says which
+episodes are re-run), and one that cannot resume raises :class:`~lmag_core.runs.RunFileError` naming the file,
+with the run folder unchanged.
+
 Vector environments: ``n_envs > 1`` runs ``gymnasium.vector.AsyncVectorEnv`` (one subprocess per env, so
 DSSAT runs use several cores); 1 runs a ``SyncVectorEnv`` in-process. Gymnasium 1.x autoresets on the
 *next* step: the step after a terminal step only resets that env, and its transition is not stored.
@@ -28,11 +35,15 @@ DSSAT runs use several cores); 1 runs a ``SyncVectorEnv`` in-process. Gymnasium 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
+import logging
 import math
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -46,10 +57,12 @@ from lmag_core.actions import N_ACTIONS
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer
+from lmag_core.errors import ConfigError, LmagError
 from lmag_core.rewards import PRESETS
 from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
 from lmag_core.totals import SeasonTotals, info_at
 
+LOG = logging.getLogger("lmag")  # notes (INFO) the lmag command prints; silent in Python by default
 RESEED_STRIDE = 7919  # environment seeds after a resume: seed + stride * episodes_done
 TRAINING_RETURN = "return"  # the name of the training reward's total in a season's tally
 
@@ -123,11 +136,15 @@ class TrainState:
 def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = None,
                     replay: ReplayBuffer | None = None, rng: np.random.Generator | None = None,
                     state: TrainState | None = None) -> Path:
-    """Write a checkpoint folder atomically and point ``name`` ('latest' or 'best') at it."""
+    """Write a checkpoint folder atomically and point ``name`` ('latest' or 'best') at it, with checksums.
+
+    'latest' keeps the checkpoint before it as the pointer's ``previous`` (what a resume falls back to).
+    """
     from safetensors.torch import save_file
 
     folder = f"{name}-ep{state.episodes_done:06d}" if state is not None else name
-    with runs.new_checkpoint(run_dir, name, folder) as tmp:
+    info = {"episodes_done": state.episodes_done} if state is not None else {}
+    with runs.new_checkpoint(run_dir, name, folder, keep_previous=name == "latest", **info) as tmp:
         agent.save(tmp / runs.AGENT_DIR)
         if dqn is not None:  # a full, resumable checkpoint
             save_file({k: v.detach().contiguous() for k, v in dqn.target_network.state_dict().items()},
@@ -143,19 +160,37 @@ def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = No
     return checkpoint_dir(run_dir, name)
 
 
+def _part(path: Path, read: Callable[[Path], object]) -> object:
+    """``read(path)``, a failure of which becomes a RunFileError naming the file."""
+    try:
+        return read(path)
+    except runs.RunFileError:
+        raise
+    except Exception as err:  # safetensors, torch.load, JSON and state-dict errors alike: the file is bad
+        raise runs.damaged(path, err) from None
+
+
 def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator) -> TrainState:
-    """Restore networks, optimiser, replay and RNG states from a full checkpoint; returns the counters."""
+    """Restore networks, optimiser, replay and RNG states from a full checkpoint; returns the counters.
+
+    A missing, damaged or misfitting file raises :class:`~lmag_core.runs.RunFileError` naming it.
+    """
     from safetensors.torch import load_file
 
-    saved = Agent.load(folder / runs.AGENT_DIR)
-    dqn.q_network.load_state_dict(saved.network.state_dict())
-    dqn.target_network.load_state_dict(load_file(folder / "target.safetensors"))
-    dqn.optimizer.load_state_dict(torch.load(folder / "optimizer.pt", weights_only=True))
-    data = json.loads((folder / "state.json").read_text())
-    replay.load_state_dict(load_file(folder / "replay.safetensors"), data["replay"]["pos"], data["replay"]["full"])
-    replay.load_counters(data["replay"])
-    rng.bit_generator.state = data["exploration_rng"]
-    torch.set_rng_state(load_file(folder / "rng.safetensors")["torch"])
+    saved = Agent.load(folder / runs.AGENT_DIR)  # a RunFileError of its own names the agent's file
+    _part(folder / runs.AGENT_DIR, lambda _: dqn.q_network.load_state_dict(saved.network.state_dict()))
+    _part(folder / "target.safetensors", lambda p: dqn.target_network.load_state_dict(load_file(p)))
+    _part(folder / "optimizer.pt", lambda p: dqn.optimizer.load_state_dict(torch.load(p, weights_only=True)))
+    data = _part(folder / "state.json", lambda p: _state_json(json.loads(p.read_text())))
+    _part(folder / "replay.safetensors",
+          lambda p: replay.load_state_dict(load_file(p), data["replay"]["pos"], data["replay"]["full"]))
+
+    def counters_and_rng(_: Path) -> None:
+        replay.load_counters(data["replay"])
+        rng.bit_generator.state = data["exploration_rng"]
+
+    _part(folder / "state.json", counters_and_rng)
+    _part(folder / "rng.safetensors", lambda p: torch.set_rng_state(load_file(p)["torch"]))
     counters = data["counters"]
     if counters["best_return"] is None:
         counters["best_return"] = -math.inf
@@ -164,24 +199,181 @@ def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random
     return state
 
 
+def _state_json(data: object) -> dict:
+    keys = {"counters", "replay", "exploration_rng"}
+    if not isinstance(data, dict) or not keys <= set(data) or not isinstance(data["counters"], dict):
+        raise ValueError(f"expected the keys {', '.join(sorted(keys))}")
+    TrainState(**data["counters"])  # unknown or missing counters raise here
+    return data
+
+
+def restore(run_dir: Path, learner: Learner) -> tuple[TrainState, dict | None, str | None]:
+    """The latest checkpoint loaded into ``learner`` (nothing is written): its counters, the pointer entry it
+    came from and, when it is the previous checkpoint because the latest is damaged, a warning to show.
+
+    No checkpoint yet: fresh counters. Neither checkpoint usable: RunFileError naming the damaged file.
+    """
+    entries = runs.checkpoint_entries(run_dir, "latest")
+    failures: list[runs.RunFileError] = []
+    for entry in entries:
+        try:
+            folder = runs.verify_checkpoint(run_dir, "latest", entry)
+            state = load_checkpoint(folder, learner.dqn, learner.replay, learner.rng)
+        except runs.RunFileError as err:
+            failures.append(err)
+            continue
+        state.sessions += 1
+        if not failures:
+            return state, entry, None
+        logged = [r["episode"] for r in read_log(run_dir) if isinstance(r.get("episode"), int)]
+        last = max([state.episodes_done - 1, *logged, entries[0].get("episodes_done", 0) - 1])
+        done = state.episodes_done
+        span = f"episode {done}" if last == done else f"episodes {done}-{last}"
+        rerun = f"{span} (as numbered in {EPISODE_LOG}) will be re-run" if last >= done else "no episode is lost"
+        bad = failures[0]
+        return state, entry, (f"{bad.path}: {bad.problem}; resuming from the previous checkpoint "
+                              f"{entry['checkpoint']} ({done} done): {rerun}")
+    if not entries:
+        return TrainState(), None, None
+    first = failures[0]
+    others = "".join(f"; the previous checkpoint is damaged too ({e.path}: {e.problem})" for e in failures[1:])
+    raise runs.RunFileError(first.path, first.problem + others,
+                            "no good checkpoint to resume from: restore the file from a copy, or start the run "
+                            "again (lmag train --out <new folder>)")
+
+
+def _check_best(run_dir: Path, state: TrainState) -> str | None:
+    """A warning when the 'best' checkpoint is damaged; the next evaluated episode then writes a new one."""
+    if not runs.has_checkpoint(run_dir, "best"):
+        return None
+    try:
+        runs.verify_checkpoint(run_dir, "best", under=runs.AGENT_DIR)
+    except runs.RunFileError as err:
+        state.best_return = -math.inf
+        return f"{err.path}: {err.problem}; the next evaluated episode writes a new best checkpoint"
+    return None
+
+
 # -- the run folder -------------------------------------------------------------------------------------
+@dataclass
+class Learner:
+    """What a session trains with: its environments, agent, DQN, replay and exploration RNG."""
+
+    config: DQNConfig
+    envs: gym.vector.VectorEnv
+    agent: Agent
+    dqn: DQN
+    replay: ReplayBuffer
+    rng: np.random.Generator
+
+
+def read_config(run_dir: str | Path) -> DQNConfig:
+    """A run folder's config; a damaged config.json raises RunFileError naming it."""
+    path = Path(run_dir) / CONFIG_FILE
+    try:
+        return DQNConfig.from_json(path)
+    except ConfigError as err:
+        problem = str(err).removeprefix(f"{path}: ")
+        raise runs.RunFileError(path, problem, "the run cannot be resumed or evaluated without it: restore it from "
+                                               "a copy, or start a new run (lmag train --out <new folder>)") from None
+
+
+def build_agent(config: DQNConfig, n_layers: int) -> Agent:
+    """``make_agent``, with what the config asks for that cannot be built (top_k, encoder) as a ConfigError."""
+    try:
+        return make_agent(config, n_layers)
+    except LmagError:
+        raise
+    except (ValueError, TypeError, OSError) as err:
+        raise ConfigError(f"cannot build the {config.agent_label} agent: {err}") from None
+
+
+def _build_learner(config: DQNConfig) -> Learner:
+    """Seed, then build the environments, agent, DQN and replay (the caller closes ``envs``)."""
+    torch.manual_seed(config.seed)
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+    rng = np.random.default_rng(config.seed)  # exploration
+    envs = make_vector_env(config)
+    try:
+        agent = build_agent(config, envs.single_observation_space["sw"].shape[0])
+        dqn = DQN(agent, config)
+        replay = ReplayBuffer(config.buffer_size, agent.state_size, agent.state_dtype, seed=config.seed)
+    except BaseException:
+        envs.close()
+        raise
+    return Learner(config, envs, agent, dqn, replay, rng)
+
+
+def _write_config(run_dir: Path, config: DQNConfig) -> None:
+    runs.write_atomic(run_dir / CONFIG_FILE, json.dumps(config.to_dict(), indent=2) + "\n")
+
+
+@contextmanager
 def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Path | None,
-             episodes: int | None) -> tuple[Path, DQNConfig]:
-    """The run folder and its config: a new folder for ``config``, or ``resume``'s own config."""
+             episodes: int | None) -> Iterator[tuple[Path, Learner, TrainState]]:
+    """The run folder, locked, with its learner and counters: a new folder for ``config``, or ``resume``'s.
+
+    Everything that can fail is checked before anything is written: the config, the site and the agent (the
+    environments and the agent are built first), and on resume the checkpoint (its checksums, then loading
+    it; a damaged latest falls back to the previous one with a RunWarning). A folder holding only a failed
+    start's config.json is taken over by a new run. The lock is held until the context ends.
+    """
     if resume is not None:
         run_dir = Path(resume)
-        config = DQNConfig.from_json(run_dir / CONFIG_FILE)
-    else:
-        config = config or DQNConfig()
-        run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(config)
-        if runs.is_run_folder(run_dir):
-            raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
-    if episodes is not None:
-        config = config.replace(episodes=int(episodes))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config.to_json(run_dir / CONFIG_FILE)
-    (run_dir / runs.CHECKPOINTS).mkdir(exist_ok=True)
-    return run_dir, config
+        if not runs.is_run_folder(run_dir):
+            raise FileNotFoundError(f"{run_dir} is not a run folder (no {CONFIG_FILE})")
+        with runs.lock(run_dir):
+            saved = read_config(run_dir)
+            config = saved if episodes is None else saved.replace(episodes=int(episodes))
+            try:
+                learner = _build_learner(config)
+            except ConfigError as err:
+                raise runs.RunFileError(run_dir / CONFIG_FILE, str(err), "this run cannot be resumed; start a new "
+                                        "run (lmag train --out <new folder>)") from None
+            try:
+                state, entry, warning = restore(run_dir, learner)
+                if state.episodes_done > config.episodes:
+                    raise ConfigError(f"{run_dir} has done {state.episodes_done} episodes already, more than "
+                                      f"episodes={config.episodes}: ask for {state.episodes_done} or more")
+                best_warning = _check_best(run_dir, state)
+                # all checked: now write
+                runs.adopt(run_dir)
+                for text in (warning, best_warning):
+                    if text:
+                        warnings.warn(runs.RunWarning(text), stacklevel=2)
+                if config.episodes != saved.episodes:  # asked for: a note (the lmag command shows it), no warning
+                    LOG.info("%s: the run's length changes from %d to %d episodes", run_dir, saved.episodes,
+                             config.episodes)
+                if warning:
+                    runs.point(run_dir, "latest", entry)
+                if config != saved:
+                    _write_config(run_dir, config)
+                runs.cut_logs(run_dir, state.episodes_done)
+                yield run_dir, learner, state
+            finally:
+                learner.envs.close()
+        return
+    config = config or DQNConfig()
+    run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(config)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FileExistsError(f"{run_dir} is a file, not a run folder; choose another folder")
+    if runs.holds_run(run_dir):
+        raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
+    learner = _build_learner(config)
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with runs.lock(run_dir):
+            runs.start_run(run_dir)  # refuses a run that another process started meanwhile
+            _write_config(run_dir, config)
+            created = False
+            yield run_dir, learner, TrainState()
+    finally:
+        learner.envs.close()
+        if created:  # this call made the folder and started nothing in it
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()
 
 
 # -- the steps of the loop ------------------------------------------------------------------------------
@@ -261,22 +453,15 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
     called with ``("episode", log row)`` after each season and ``("evaluation", row)`` after each greedy
     evaluation; returning True stops training (after a final 'latest' checkpoint).
     """
-    run_dir, config = open_run(config, out, resume, episodes)
+    with open_run(config, out, resume, episodes) as (run_dir, learner, state):
+        return _loop(run_dir, learner, state, progress, callback)
 
-    # seeding, environments, agent, learner, replay
-    torch.manual_seed(config.seed)
-    if config.torch_threads:
-        torch.set_num_threads(config.torch_threads)
-    rng = np.random.default_rng(config.seed)  # exploration
-    envs = make_vector_env(config)
-    agent = make_agent(config, envs.single_observation_space["sw"].shape[0])
-    dqn = DQN(agent, config)
-    replay = ReplayBuffer(config.buffer_size, agent.state_size, agent.state_dtype, seed=config.seed)
-    state = TrainState()
-    if resume is not None and runs.has_checkpoint(run_dir, "latest"):
-        state = load_checkpoint(checkpoint_dir(run_dir, "latest"), dqn, replay, rng)
-        state.sessions += 1
-    runs.cut_logs(run_dir, state.episodes_done)
+
+def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
+          callback: Callable[[str, dict], bool] | None) -> Path:
+    """Steps 1-5 until ``config.episodes`` seasons are done (or the callback stops them)."""
+    config, envs, agent, dqn, replay, rng = (learner.config, learner.envs, learner.agent, learner.dqn,
+                                             learner.replay, learner.rng)
     session_start, elapsed0 = time.time(), state.elapsed_s
 
     def elapsed() -> float:
@@ -333,7 +518,6 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
             obs, states = next_obs, next_states
     finally:
         bar.close()
-        envs.close()
     return run_dir
 
 
@@ -357,6 +541,7 @@ def _end_of_episode(row: dict, agent: Agent, dqn: DQN, replay: ReplayBuffer, rng
     return stop
 
 
-__all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "TrainState",
-           "checkpoint_dir", "episode_row", "greedy_evaluation", "learn", "load_checkpoint", "make_vector_env",
-           "open_run", "read_log", "save_checkpoint", "select_actions", "train"]
+__all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "Learner", "TrainState",
+           "build_agent", "checkpoint_dir", "episode_row", "greedy_evaluation", "learn", "load_checkpoint",
+           "make_vector_env", "open_run", "read_config", "read_log", "restore", "save_checkpoint", "select_actions",
+           "train"]

@@ -37,6 +37,9 @@ def test_help(command, capsys):
     (["evaluate", "--policy", "no-such-policy"], "neither a baseline"),
     (["baseline", "--site", "atlantis"], "unknown site"),
     (["train", "--agent", "transformer"], "invalid choice"),
+    (["train", "--agent", "mlp", "--set", "double_dqn=maybe"], "DQNConfig.double_dqn must be true or false, got 'maybe'"),
+    (["train", "--agent", "mlp", "--set", "batch_size=abc"], "DQNConfig.batch_size must be an integer, got 'abc'"),
+    (["train", "--agent", "mlp", "--hidden", "0,0"], "mlp_hidden_sizes must be positive integers, got (0, 0)"),
 ])
 def test_bad_arguments_exit_2(args, message, capsys):
     with pytest.raises(SystemExit) as exit_info:

@@ -357,3 +357,28 @@ def test_historical_weather_draws_from_the_chosen_years():
     with pytest.raises(ValueError, match="available"):
         DSSATMaizeEnv(site="florida-1982", weather="historical", years=[1850])
     env.close()
+
+
+def test_a_crop_failure_ends_the_season_without_maturity_and_is_no_run_failure():
+    """Generated weather seed 55431 on the embedded site: the crop fails 25 days after planting.
+
+    DSSAT says "Crop failure growth program terminated" and still prints its summary: the season ends there,
+    unmatured (a warning quotes DSSAT), not as a DSSAT error, and evaluation reports no harvest.
+    """
+    from lmag_core.errors import SeasonNotMaturedWarning
+    from lmag_core.simulator import WeatherSetting
+    from lmag_core.totals import SeasonTotals
+
+    env = DSSATMaizeEnv(site="florida")
+    env.reset(seed=0)
+    for _ in range(26):  # the 27th draw of this seed sequence is weather seed 55431
+        env.reset()
+    assert env.simulator.setting == WeatherSetting("generated", None, 55431)
+    totals, terminated = SeasonTotals(), False
+    with pytest.warns(SeasonNotMaturedWarning, match="Crop failure"):
+        while not terminated:
+            _, _, terminated, truncated, info = env.step(0)
+            totals.add(info, terminated)
+            assert not truncated
+    assert info["matured"] is False and totals.steps < 60 and np.isnan(totals.yield_kg_ha)
+    env.close()

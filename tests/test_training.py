@@ -54,7 +54,7 @@ def test_run_folder_log_and_checkpoints(tmp_path):
     assert state["counters"]["episodes_done"] == 3 and state["counters"]["global_step"] == 30
     assert load_file(latest / "replay.safetensors")["actions"].shape == (30,)  # 3 x 10 steps, none repeated
     assert isinstance(load_policy(run), Agent)  # the best checkpoint's agent
-    assert len(list((run / "checkpoints").iterdir())) == 2  # only what latest.json and best.json point at
+    assert len(list((run / "checkpoints").iterdir())) == 3  # only what latest.json (and its previous) and best.json name
     # a restored learner equals the saved one
     config = tiny()
     agent = make_agent(config, 9)

@@ -27,7 +27,7 @@ from torch import nn
 from lmag_core.actions import decode
 from lmag_core.agents.mlp import MLPQNetwork, StateScaler
 from lmag_core.policy import Decision
-from lmag_core.runs import AGENT_FILE
+from lmag_core.runs import AGENT_FILE, RunFileError, damaged
 from lmag_core.variables import STATE_VARIABLES, flat_names
 
 MLP_WEIGHTS = "model.safetensors"
@@ -109,20 +109,36 @@ class Agent(ABC):
 
     @staticmethod
     def load(directory: str | Path) -> Agent:
-        """The agent saved in ``directory`` (by ``save``)."""
+        """The agent saved in ``directory`` (by ``save``).
+
+        A missing or damaged ``agent.json`` or weights file raises :class:`~lmag_core.runs.RunFileError`
+        naming the file.
+        """
         directory = Path(directory)
-        meta = json.loads((directory / AGENT_FILE).read_text())
+        path = directory / AGENT_FILE
+        todo = "save the agent again, or restore the folder from a copy"
+        try:
+            meta = json.loads(path.read_text())
+            if not isinstance(meta, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise damaged(path, err, todo) from None
         version = meta.pop("format_version", None)
         if version != AGENT_FORMAT_VERSION:
-            raise ValueError(f"{directory / AGENT_FILE}: agent format version {version} is not supported")
-        kind = meta.pop("agent")
-        if kind == "mlp":
-            return MLPAgent._load(directory, meta)
-        if kind == "lm":
-            return LMAgent._load(directory, meta)
-        raise ValueError(
-            f"{directory / AGENT_FILE}: unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}"
-        )
+            raise RunFileError(path, f"agent format version {version} is not supported", todo)
+        kind = meta.pop("agent", None)
+        if kind not in AGENT_KINDS:
+            raise RunFileError(path, f"unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}", todo)
+        loader = MLPAgent._load if kind == "mlp" else LMAgent._load
+        weights = directory / (MLP_WEIGHTS if kind == "mlp" else LM_DIR)
+        try:
+            return loader(directory, meta)
+        except RunFileError:
+            raise
+        except (KeyError, TypeError) as err:  # agent.json lacks a field or holds one of the wrong type
+            raise damaged(path, err, todo) from None
+        except Exception as err:  # what safetensors, torch or transformers raise for a torn or foreign file
+            raise damaged(weights, err, todo) from None
 
 
 class MLPAgent(Agent):
@@ -173,7 +189,7 @@ class MLPAgent(Agent):
 
         known = {"n_layers", "hidden_sizes", "seed", "dueling"}
         if set(meta) - known:
-            raise ValueError(f"{directory / AGENT_FILE}: unknown keys {sorted(set(meta) - known)}")
+            raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - known)}")
         agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False))
         agent.network.load_state_dict(load_file(directory / MLP_WEIGHTS), strict=True)
         return agent
@@ -228,7 +244,7 @@ class LMAgent(Agent):
         from lmag_core.agents.lm_qnetwork import LMQNetwork
 
         if set(meta) - {"n_layers"}:
-            raise ValueError(f"{directory / AGENT_FILE}: unknown keys {sorted(set(meta) - {'n_layers'})}")
+            raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - {'n_layers'})}")
         return cls(meta["n_layers"], network=LMQNetwork.from_pretrained(directory / LM_DIR))
 
 

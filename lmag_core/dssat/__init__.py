@@ -1,0 +1,1 @@
+"""DSSAT-CSM behind plain Python: sites, FileX, input checks, trimmed inputs, runs (batch server), outputs."""

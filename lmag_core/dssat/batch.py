@@ -40,6 +40,13 @@ from pathlib import Path
 from ..errors import DSSATRunError
 
 RUN_LIST = "LMAGRUNS.v48"
+# A crop failure ends a season normally (DSSAT still prints its summary): only other "terminated"s are errors.
+CROP_FAILURE = b"crop failure growth program terminated"
+
+
+def failed(stdout: bytes) -> bool:
+    """Whether DSSAT's output says the run failed (a crop failure is a season's end, not a failure)."""
+    return b"terminated" in stdout.lower().replace(CROP_FAILURE, b"")
 HEADER = (
     "$BATCH(MAIZE)\n\n@FILEX                                                                                        "
     "TRTNO     RP     SQ     OP     CO\n"
@@ -129,7 +136,7 @@ class BatchServer:
         )
         deadline = time.monotonic() + self.timeout_s
         while not done.search(self._stdout):
-            if b"terminated" in self._stdout.lower():
+            if failed(self._stdout):
                 raise DSSATRunError(self._died("DSSAT failed"))
             left = deadline - time.monotonic()
             if left <= 0:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import DSSATRunError
-from .batch import BatchServer
+from .batch import BatchServer, failed
 from .executable import find_executable, find_standard_data
 from .outputs import SimulatedSeason, parse_season
 from .trimming import WeatherFile, fertilizers_known, write_trimmed_data
@@ -290,7 +290,7 @@ class DSSATRunner:
                 "raise timeout_s if the machine is slow"
             ) from None
         try:
-            if proc.returncode != 0 or "terminated" in proc.stdout.lower():
+            if proc.returncode != 0 or failed(proc.stdout.encode()):
                 raise DSSATRunError("DSSAT failed")
             return parse_season(self.folder, start, forced_end, reuse)
         except DSSATRunError as e:
