@@ -13,12 +13,15 @@ import pandas as pd
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 LEARNING_CURVES = RESULTS / "learning_curves"
+CURVE_COLUMNS = ("agent", "site", "seed", "seasons", "minutes", "return")
+REFERENCE_COLUMNS = ("site", "reward", "baseline", "baseline_return", "best_schedule_return")
 
 
 def learning_curves(site: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(curves, references) of the committed learning curves, optionally of one site; empty where none."""
-    paths = LEARNING_CURVES / "curves.csv", LEARNING_CURVES / "references.csv"
-    curves, references = (pd.read_csv(p) if p.is_file() else pd.DataFrame(columns=["site"]) for p in paths)
+    tables = {"curves.csv": CURVE_COLUMNS, "references.csv": REFERENCE_COLUMNS}
+    curves, references = (pd.read_csv(LEARNING_CURVES / name) if (LEARNING_CURVES / name).is_file()
+                          else pd.DataFrame(columns=list(columns)) for name, columns in tables.items())
     if site is not None:
         curves, references = curves[curves["site"] == site], references[references["site"] == site]
     return curves, references
