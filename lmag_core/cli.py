@@ -276,7 +276,6 @@ def _write(result_table, args, markdown: str, frame=None) -> None:
 
 def _evaluate(args) -> int:
     from lmag_core import runs
-    from lmag_core.agents.policy import Agent
     from lmag_core.baselines import BASELINES
     from lmag_core.catalog import load_policy
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
@@ -294,8 +293,6 @@ def _evaluate(args) -> int:
     if args.reward:
         _check_reward(args.reward)
     policy = load_policy(args.policy, args.checkpoint)
-    if isinstance(policy, Agent):
-        _check_layers(policy, args.policy, trained.site if trained else None, site, args.weather, mode)
     name = args.policy if args.policy in BASELINES else Path(args.policy).name
     if args.noise:
         table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
@@ -307,23 +304,6 @@ def _evaluate(args) -> int:
                       reward=args.reward, mode=mode, max_episode_steps=args.max_episode_steps, name=name)
     _write(result.summary, args, result.to_markdown(), frame=result.episodes)
     return 0
-
-
-def _check_layers(agent, policy: str, trained_site: str | None, site: str, weather: str | None, mode: str) -> None:
-    """An agent reads a fixed number of soil layers: the site must have as many (one probe season tells)."""
-    from lmag_core.evaluation import make_eval_env
-
-    env = make_eval_env(site, weather, mode)
-    try:
-        n_layers = env.unwrapped.n_layers
-    finally:
-        env.close()
-    if n_layers != agent.n_layers:
-        where = f" on {trained_site}" if trained_site else ""
-        other = f" (e.g. {trained_site})" if trained_site else ""
-        raise _UsageError(f"{policy} was trained{where} for a soil of {agent.n_layers} layers, but site {site!r} "
-                          f"has {n_layers}: evaluate it on a site with {agent.n_layers} soil layers{other}, or "
-                          f"train an agent on {site}")
 
 
 def _baseline(args) -> int:
@@ -354,6 +334,7 @@ COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "data
 
 
 def main(argv: list[str] | None = None) -> int:
+    from lmag_core.errors import ConfigError
     from lmag_core.runs import RunWarning
 
     parser = build_parser()
@@ -375,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.INFO)
     try:
         return COMMANDS[args.command](args)
-    except _UsageError as err:
+    except (_UsageError, ConfigError) as err:  # a value that does not fit what was asked: usage
         parser.exit(2, f"lmag {args.command}: error: {err}\n")
     except (LmagError, FileNotFoundError, FileExistsError) as err:
         parser.exit(1, f"lmag {args.command}: error: {err}\n")

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from lmag_core.catalog import load_policy
+from lmag_core.errors import ConfigError
 from lmag_core.policy import Policy
 from lmag_core.rewards import PRESETS, as_weights
 from lmag_core.totals import TOTAL_FIELDS, SeasonTotals
@@ -177,6 +178,15 @@ def play_season(policy: Policy, env: gym.Env, seed: int, reward=None) -> dict:
     return {"seed": seed, **totals.row()}
 
 
+def check_soil_layers(policy, site: str, n_layers: int) -> None:
+    """An agent reads a fixed number of soil layers: refuse a site with another number, in words."""
+    expected = getattr(policy, "n_layers", None)
+    if expected is not None and expected != n_layers:
+        raise ConfigError(f"{getattr(policy, 'name', 'the agent')} reads a soil of {expected} layers, but site "
+                          f"{site!r} has {n_layers}: evaluate it on a site with {expected} soil layers, "
+                          f"or train an agent on {site}")
+
+
 def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
              reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
              max_episode_steps: int | None = None, name: str | None = None) -> EvaluationResult:
@@ -189,6 +199,7 @@ def evaluate(policy, site: str = "florida-1982", weather: str | None = None, epi
     weights = as_weights(reward) if reward is not None else None
     env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed)
     try:
+        check_soil_layers(policy, site, env.unwrapped.n_layers)
         rows = [{"episode": i, **play_season(policy, env, seed + i, weights)} for i in range(episodes)]
     finally:
         env.close()

@@ -338,4 +338,4 @@ def test_resume_refuses_flags_that_would_change_the_run(run, capsys):
 @needs_data
 def test_an_agent_on_a_site_with_another_soil_says_so(base_run):
     result = lmag("evaluate", "--policy", base_run, "--site", "zaragoza-1995", "--max-episode-steps", "2")
-    one_line_error(result, 2, "trained on florida for a soil of 9 layers", "site 'zaragoza-1995' has 7")
+    one_line_error(result, 2, "reads a soil of 9 layers", "site 'zaragoza-1995' has 7")
