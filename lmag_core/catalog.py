@@ -1,4 +1,4 @@
-"""Every policy a name or a folder can refer to: baselines, ``"manual"``, agent folders and run folders.
+"""Every policy a name or a folder can refer to: baselines, ``"manual"``, shipped policies, agent and run folders.
 
 ``load_policy`` is what the ``lmag`` command, evaluation, the season stepper and the lab call to turn what a
 user typed into a :class:`~lmag_core.policy.Policy`. Torch is imported only when a folder holds an agent.
@@ -10,22 +10,25 @@ import os
 from pathlib import Path
 from typing import Any
 
-from . import runs
+from . import runs, shipped
 from .baselines import BASELINES, make_baseline
 from .policy import MANUAL, ManualPolicy, Policy
 
 
 def policy_names() -> list[str]:
-    """The names ``load_policy`` accepts besides folders."""
-    return [*BASELINES, MANUAL]
+    """The names ``load_policy`` accepts besides folders: baselines, manual and the shipped policies."""
+    return [*BASELINES, MANUAL, *shipped.names()]
 
 
 def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Policy:
-    """A policy from a baseline name, ``"manual"``, an agent folder, a training run folder, or a policy object.
+    """A policy from a baseline name, ``"manual"``, a shipped policy's name (``florida-1982/RF1/mlp``, see
+    :mod:`lmag_core.shipped`), an agent folder, a training run folder, or a policy object.
 
     For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent, whose files are
     checked against the pointer's checksums; a missing or damaged file raises
-    :class:`~lmag_core.runs.RunFileError` naming it.
+    :class:`~lmag_core.runs.RunFileError` naming it. An open-loop schedule (a shipped one by name,
+    ``schedule:<site>/<reward>`` e.g. ``schedule:florida-1982/RF1``, a schedule ``.json`` file, or a folder
+    holding ``schedule.json``) gives a :class:`~lmag_core.schedule.SchedulePolicy`.
     """
     if isinstance(spec, Policy):
         return spec
@@ -33,6 +36,12 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
         return ManualPolicy()
     if isinstance(spec, str) and spec in BASELINES:
         return make_baseline(spec)
+    from .schedule import is_schedule_spec, load_schedule_policy
+
+    if is_schedule_spec(spec):
+        return load_schedule_policy(spec, name)
+    if shipped.resolve(spec):  # 'site/reward/agent'; one of that form that is not shipped raises, listing them
+        return shipped.load(spec, label=name)
     if isinstance(spec, str | os.PathLike):
         path = Path(spec)
         if not runs.is_agent_folder(path) and not path.is_dir():

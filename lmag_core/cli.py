@@ -8,6 +8,12 @@ Examples::
     lmag evaluate --policy runs/x --site florida-1982 --episodes 10
     lmag evaluate --policy florida-guideline --noise table6 --episodes 5
     lmag baseline --site florida-1982
+    lmag optimise --site florida-1982 --reward RF1 --budget 1000 --seed 0 --out florida-rf1.json
+    lmag evaluate --policy schedule:florida-1982/RF1
+    lmag ship runs/x --name florida-1982/RF1/mlp  # a shipped policy (lmag_core/policies)
+    lmag evaluate --policy florida-1982/RF1/mlp
+    lmag experiment run paper_tables          # a grid of cells on Ray (experiments/*.toml)
+    lmag experiment status paper_tables
     lmag data download
 
 Bad arguments (unknown site, bad reward weights, ...) exit with status 2 and a one-line message; a run that
@@ -93,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lmag", description="Language models (and MLPs) learn maize N and irrigation management on DSSAT.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("Examples::")[1],
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{train,evaluate,baseline,data}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{train,evaluate,baseline,optimise,experiment,ship,data}")
 
     t = sub.add_parser("train", help="train a DQN agent (or --resume a run)",
                        description="Train a DQN agent; defaults are the paper's reference hyperparameters "
@@ -125,7 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="evaluate a trained run, an agent folder or a baseline",
                        description="Greedy evaluation: N, irrigation, yield, leaching and RF1..RF5 per season.")
-    e.add_argument("--policy", required=True, help="run folder, agent folder or baseline name")
+    e.add_argument("--policy", required=True, help="run folder, agent folder, baseline name, shipped policy "
+                   "(e.g. florida-1982/RF1/mlp), or a schedule "
+                   "(schedule:SITE/REWARD, e.g. schedule:florida-1982/RF1, or a schedule's .json)")
     e.add_argument("--checkpoint", default="best", choices=list(POINTERS), help="which checkpoint of a run")
     _add_eval_args(e)
     e.add_argument("--noise", default=None,
@@ -137,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("data", help="DSSAT data management")
     d.add_argument("action", choices=["download"], help="download: fetch DSSAT's public data")
+
+    from lmag_core.schedule_search import add_optimise_parser
+
+    add_optimise_parser(sub)  # handler: lmag_core.schedule_search.optimise_command
+
+    from lmag_core.experiments import add_experiment_parser
+
+    add_experiment_parser(sub)  # handler: lmag_core.experiments.experiment_command
+
+    from lmag_core.shipping import add_parser as add_ship_parser
+
+    add_ship_parser(sub)  # handler: lmag_core.shipping.ship_command
     return parser
 
 
@@ -275,25 +295,33 @@ def _write(result_table, args, markdown: str, frame=None) -> None:
 
 
 def _evaluate(args) -> int:
-    from lmag_core import runs
+    from lmag_core import runs, shipped
     from lmag_core.baselines import BASELINES
     from lmag_core.catalog import load_policy
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
+    from lmag_core.schedule import is_schedule_spec, load_schedule
     from lmag_core.training import read_config
 
     _check_out(args.out)
     if args.noise and args.noise != "table6":
         raise _UsageError(f"--noise must be 'table6', not {args.noise!r}")
-    if args.policy not in BASELINES and not Path(args.policy).is_dir():
-        raise _UsageError(f"--policy {args.policy!r} is neither a baseline ({', '.join(BASELINES)}) nor a folder")
-    trained = read_config(args.policy) if runs.is_run_folder(args.policy) else None
-    site = args.site or (trained.site if trained else "florida-1982")
+    scheduled = load_schedule(args.policy) if is_schedule_spec(args.policy) else None  # its site is the default
+    try:
+        ship_name = shipped.resolve(args.policy)  # site/reward/agent of lmag_core/policies
+    except LmagError as err:  # of that form but not shipped: the message lists the shipped names
+        raise _UsageError(str(err)) from None
+    if args.policy not in BASELINES and not Path(args.policy).is_dir() and not scheduled and not ship_name:
+        raise _UsageError(f"--policy {args.policy!r} is neither a baseline ({', '.join(BASELINES)}), a shipped "
+                          "policy nor a folder")
+    trained = (read_config(args.policy) if runs.is_run_folder(args.policy)
+               else shipped.trained_on(ship_name) if ship_name else None)
+    site = args.site or (trained.site if trained else scheduled.site if scheduled else "florida-1982")
     mode = trained.env_mode if trained else "all"  # what the agent controls, as in training
     _check_site(site, args.weather)
     if args.reward:
         _check_reward(args.reward)
     policy = load_policy(args.policy, args.checkpoint)
-    name = args.policy if args.policy in BASELINES else Path(args.policy).name
+    name = args.policy if args.policy in BASELINES or ship_name else policy.name if scheduled else Path(args.policy).name
     if args.noise:
         table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
                             seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
@@ -330,7 +358,26 @@ def _data(args) -> int:
     return 0
 
 
-COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "data": _data}
+def _optimise(args) -> int:
+    from lmag_core.schedule_search import optimise_command
+
+    return optimise_command(args)
+
+
+def _experiment(args) -> int:
+    from lmag_core.experiments import experiment_command
+
+    return experiment_command(args)
+
+
+def _ship(args) -> int:
+    from lmag_core.shipping import ship_command
+
+    return ship_command(args)
+
+
+COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "optimise": _optimise,
+            "experiment": _experiment, "ship": _ship, "data": _data}
 
 
 def main(argv: list[str] | None = None) -> int:

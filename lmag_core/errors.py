@@ -52,3 +52,14 @@ class ModelNotAvailableError(LmagError):
 
 class ConfigError(LmagError, ValueError):
     """A configuration value of the wrong type or out of range; the message names the field."""
+
+
+class UnknownPolicyError(LmagError, KeyError):
+    """A name of the shipped-policy form (``site/reward/agent``) that is not shipped; the message lists them."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class ShippingError(LmagError):
+    """A trained agent that cannot be shipped as asked (name, training mode, size budget); says what to do."""

@@ -312,6 +312,26 @@ def lock(run_dir: str | Path) -> Iterator[Path]:
         os.close(fd)
 
 
+def is_locked(run_dir: str | Path) -> bool:
+    """Whether a process holds the run folder's lock now (it is training), asked without taking it over.
+
+    A holder always has the lock file (it unlinks it before letting go), so no file means free; otherwise a
+    shared flock is tried for an instant. The flock, unlike the recorded pid, also answers for a holder on
+    another machine of a cluster sharing the folder.
+    """
+    try:
+        fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # also lets go of the shared lock when it was taken
+    return False
+
+
 def _locked_message(run_dir: Path, holder: dict) -> str:
     pid = holder.get("pid")
     if pid is None:

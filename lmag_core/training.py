@@ -406,10 +406,13 @@ def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, 
     def due(every: int) -> int:
         return state.global_step // every - steps_before // every
 
-    if len(replay) >= config.min_transitions:
-        for _ in range(due(config.train_frequency) * config.gradient_steps):
-            state.losses.append(dqn.update(replay.sample(config.batch_size)))
-            state.updates = dqn.updates
+    n_updates = due(config.train_frequency) * config.gradient_steps if len(replay) >= config.min_transitions else 0
+    if n_updates and dqn.updates == 0:  # before the first update: fit what depends on the data to the states so far
+        dqn.agent.fit_to_states(replay.observations[:len(replay)])
+        dqn.target_network.load_state_dict(dqn.q_network.state_dict())
+    for _ in range(n_updates):
+        state.losses.append(dqn.update(replay.sample(config.batch_size)))
+        state.updates = dqn.updates
     for _ in range(due(config.target_network_frequency)):
         dqn.sync_target()
 

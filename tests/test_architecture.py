@@ -67,5 +67,5 @@ def test_lmag_core_never_imports_jupyter_and_light_modules_skip_torch():
     for path in ROOT.rglob("*.py"):
         found = imports_of(str(path.relative_to(ROOT))) & {"IPython", "ipywidgets", "plotly", "anywidget"}
         assert not found, f"{path} imports {found}"
-    for light in ("runs.py", "policy.py", "totals.py", "catalog.py", "rewards.py", "config.py"):
+    for light in ("runs.py", "policy.py", "totals.py", "catalog.py", "shipped.py", "rewards.py", "config.py"):
         assert "torch" not in imports_of(light), light

@@ -324,3 +324,36 @@ def test_random_distilbert_is_seeded():
     weight = "transformer.layer.0.attention.q_lin.weight"
     assert torch.equal(a.state_dict()[weight], b.state_dict()[weight])
     assert not torch.equal(a.state_dict()[weight], c.state_dict()[weight])
+
+
+@pytest.mark.parametrize("mode", ["frozen", "top-k"])
+def test_input_norm_standardises_the_head_input_and_is_saved(minilm, mode, tmp_path):
+    net = network(minilm, mode=mode, pooling="cls", input_norm=True, seed=3)
+    ids = compact_ids(64)
+    with torch.no_grad():
+        raw = net.head_input(ids)
+        before = net.q_values(ids)
+        net.fit_input_norm(ids)
+        standardised = net.head[0](net.head_input(ids))
+        after = net.q_values(ids)
+    # a frozen encoder's [CLS] vectors share one large common part: fitted, every dimension is centred
+    assert raw.mean(0).abs().max() > 1.0
+    assert standardised.mean(0).abs().max() < 1e-4
+    unclamped = net.head[0].std > net.head[0].MIN_STD  # nearly constant dimensions keep a floor on std
+    assert unclamped.float().mean() > 0.9
+    assert torch.allclose(standardised.std(0)[unclamped], torch.ones(int(unclamped.sum())), atol=1e-3)
+    assert not torch.allclose(after, before)
+    np.testing.assert_allclose(net.q_values(ids, use_cache=False).detach(), after, atol=1e-4)
+    net.save_pretrained(tmp_path / "ckpt")
+    loaded = LMQNetwork.from_pretrained(tmp_path / "ckpt")
+    with torch.no_grad():
+        np.testing.assert_allclose(loaded.q_values(ids), after, atol=1e-5)
+
+
+def test_input_norm_off_leaves_fit_a_no_op(minilm):
+    net = network(minilm, mode="frozen", pooling="cls")
+    ids = compact_ids(8)
+    with torch.no_grad():
+        q = net.q_values(ids)
+        net.fit_input_norm(ids)
+        np.testing.assert_allclose(net.q_values(ids), q, atol=0)

@@ -28,7 +28,9 @@ the TD target; the target's trainable layers and head are separate copies, chang
 
 A checkpoint (``save_pretrained``) is a folder with ``config.json`` (this module's config, version-stamped;
 loading rejects unknown keys), ``backbone/config.json`` (the encoder's Hugging Face config, so loading needs
-no original weights) and ``model.safetensors`` (all weights).
+no original weights) and ``model.safetensors`` (all weights). A *compact* checkpoint (what a shipped policy
+carries, ``lmag_core.shipped``) holds only ``config.json`` and the trained tensors in float16: its frozen part
+is the encoder ``config.encoder`` names, loaded from the user's own copy.
 """
 
 from __future__ import annotations
@@ -84,6 +86,10 @@ class LMQNetworkConfig(JSONConfig):
     seed: int = 0  # seeds the head (and the random-distilbert encoder)
     backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
     cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
+    # standardise each head input dimension with a mean and std fitted once on the first replayed states
+    # (fit_input_norm): a frozen encoder's pooled vectors are ~75 % one common vector, the state in small
+    # per-dimension changes (sd ~0.09), which the head otherwise learns ~10x slower than the MLP's inputs
+    input_norm: bool = False
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -210,6 +216,8 @@ class LMQNetwork(nn.Module):
             self.lower.requires_grad_(False)
         pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
         self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed, config.dueling)  # "head.*"
+        if config.input_norm:  # "head.0.mean"/"head.0.std", then the layers as "head.1.*"
+            self.head = nn.Sequential(Standardise(pooled), self.head)
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
         self.train()
 
@@ -231,7 +239,7 @@ class LMQNetwork(nn.Module):
 
     # inputs ---------------------------------------------------------------------------------------------
     def _inputs(self, input_ids, attention_mask) -> tuple[torch.Tensor, torch.Tensor]:
-        device = self.head[0].weight.device
+        device = next(self.head.parameters()).device
         ids = _long_tensor(input_ids, device)
         if ids.dim() == 1:
             ids = ids[None]
@@ -284,6 +292,9 @@ class LMQNetwork(nn.Module):
             if attention_mask is None
             else torch.as_tensor(attention_mask, device=hidden.device).reshape(hidden.shape[:2])
         )
+        return self.head(self._upper_pool(hidden, mask))
+
+    def _upper_pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if self.upper:
             attention = layer_mask(self.backbone_config, hidden, mask)
             *inner, last = self.upper
@@ -293,7 +304,7 @@ class LMQNetwork(nn.Module):
                 hidden = run_layer_first_token(last, hidden, attention)
             else:
                 hidden = run_layer(last, hidden, attention)
-        return self.head(self._pool(hidden, mask))
+        return self._pool(hidden, mask)
 
     def _check_flatten_length(self, length: int) -> None:
         if length != self.config.seq_len:
@@ -311,14 +322,29 @@ class LMQNetwork(nn.Module):
         weights = mask.to(hidden.dtype).unsqueeze(-1)
         return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1.0)
 
-    def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
-        """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
+    def head_input(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
+        """The pooled vectors (N, pooled size) the head reads; the cache serves frozen layers."""
         ids, mask = self._inputs(input_ids, attention_mask)
         if self.config.pooling == "flatten":  # fail before any encoder work
             self._check_flatten_length(ids.shape[1])
         if self.config.mode == "frozen":  # nothing trains before the head: cache its pooled input
-            return self.head(self._cached(ids, mask, use_cache, self._frozen_head_input))
-        return self.q_from_features(self.features(ids, mask, use_cache=use_cache), mask)
+            return self._cached(ids, mask, use_cache, self._frozen_head_input)
+        return self._upper_pool(self.features(ids, mask, use_cache=use_cache), mask)
+
+    def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
+        """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
+        return self.head(self.head_input(input_ids, attention_mask, use_cache))
+
+    def fit_input_norm(self, input_ids, attention_mask=None, batch: int = 512) -> None:
+        """With ``input_norm``: fit the head's standardisation to the head inputs of these states (once,
+        before the first update; the statistics are then fixed and saved with the head)."""
+        if not self.config.input_norm:
+            return
+        ids, mask = self._inputs(input_ids, attention_mask)
+        with torch.no_grad():
+            pooled = torch.cat([self.head_input(ids[i:i + batch], mask[i:i + batch])
+                                for i in range(0, len(ids), batch)])
+        self.head[0].fit(pooled)
 
     def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
         return self.q_values(input_ids, attention_mask)
@@ -337,32 +363,83 @@ class LMQNetwork(nn.Module):
         target.load_state_dict(self.state_dict())
         return target
 
-    def save_pretrained(self, directory: str | Path) -> Path:
-        """Write config, encoder config and weights (safetensors) into ``directory``."""
-        from safetensors.torch import save_file
+    def trained_keys(self) -> list[str]:
+        """State-dict names of what training changes: the upper layers and head ('top-k'), the head ('frozen').
+
+        In 'full' mode that is every tensor, the encoder's embeddings included.
+        """
+        frozen = ("embeddings.", "lower.") if self.frozen_cached else ()
+        return [k for k in self.state_dict() if not k.startswith(frozen)]
+
+    def save_pretrained(self, directory: str | Path, compact: bool = False) -> Path:
+        """Write config, encoder config and weights (safetensors) into ``directory``.
+
+        ``compact`` (a shipped policy, :mod:`lmag_core.shipped`): only ``trained_keys``, parameters in float16
+        (buffers, e.g. the head's input statistics, as they are), and no encoder config; ``config.encoder``
+        names the encoder, whose frozen part loading takes from the local copy. Refused in 'full' mode, where
+        that compact copy would hold the whole encoder.
+        """
+        from lmag_core.agents.weights import save_weights
 
         directory = Path(directory)
+        if compact and not self.frozen_cached:
+            raise ValueError("a 'full'-mode network trained its whole encoder: a compact copy would be the "
+                             "encoder itself; only 'top-k' and 'frozen' networks have a compact form")
         directory.mkdir(parents=True, exist_ok=True)
         (directory / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
-        self.backbone_config.save_pretrained(directory / BACKBONE_DIR)
-        save_file(
-            {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, directory / WEIGHTS_FILE
-        )
+        state = self.state_dict()
+        if compact:
+            state = {k: state[k] for k in self.trained_keys()}
+        else:
+            self.backbone_config.save_pretrained(directory / BACKBONE_DIR)
+        save_weights(state, directory / WEIGHTS_FILE, compact=compact, exact=dict(self.named_buffers()))
         return directory
 
     @classmethod
-    def from_pretrained(cls, directory: str | Path) -> LMQNetwork:
-        """Load a ``save_pretrained`` folder, offline and without the original encoder weights."""
+    def from_pretrained(cls, directory: str | Path, compact: bool = False) -> LMQNetwork:
+        """Load a ``save_pretrained`` folder offline: a full one without the original encoder weights, a
+        ``compact`` one on the local copy of the encoder its config names (``load_encoder``).
+
+        A compact file must hold exactly ``trained_keys``; one that lacks or adds a tensor raises
+        :class:`~lmag_core.runs.RunFileError` naming it.
+        """
         from safetensors.torch import load_file
         from transformers import AutoConfig, AutoModel
 
+        from lmag_core.agents.weights import load_exactly
+
         directory = Path(directory)
         config = LMQNetworkConfig.from_dict(json.loads((directory / CONFIG_FILE).read_text()))
+        if compact:
+            if config.mode == "full":
+                raise ValueError("config.json asks for mode 'full', which has no compact form")
+            net = cls(config)
+            load_exactly(net, directory / WEIGHTS_FILE, net.trained_keys(),
+                         "ship the agent again (lmag ship --replace), or restore the folder from a copy")
+            return net
         encoder_config = AutoConfig.from_pretrained(directory / BACKBONE_DIR, local_files_only=True)
         model = drop_pooler(AutoModel.from_config(encoder_config))
         net = cls(config, encoder_model=model)
         net.load_state_dict(load_file(directory / WEIGHTS_FILE), strict=True)
         return net
+
+
+class Standardise(nn.Module):
+    """``(x - mean) / std`` per dimension, with fixed statistics (buffers) set by :meth:`fit`."""
+
+    MIN_STD = 1e-2  # a dimension nearly constant in the fitted states must not blow up when it moves later
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+
+    def fit(self, x: torch.Tensor) -> None:
+        self.mean.copy_(x.mean(0))
+        self.std.copy_(x.std(0).clamp(min=self.MIN_STD) if len(x) > 1 else torch.ones_like(self.std))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
 
 
 def _long_tensor(values, device: torch.device) -> torch.Tensor:

@@ -5,7 +5,9 @@ Every agent has:
 * ``decide(obs) -> Decision``: the greedy amounts of one observation dict, with the 25 Q-values;
 * ``q_values(obs) -> np.ndarray``: the 25 Q-values;
 * ``reset()``: called at the start of a season (agents keep no state within a season);
-* ``save(directory)`` / ``Agent.load(directory)``: ``agent.json`` plus safetensors weights, no pickles.
+* ``save(directory)`` / ``Agent.load(directory)``: ``agent.json`` plus safetensors weights, no pickles;
+  ``save(directory, compact=True)`` writes the compact form a shipped policy carries (float16, and for an LM
+  agent only what training changed; ``agent.json`` says ``"weights": "compact"``, see ``lmag_core.shipped``).
 
 For training, an agent also turns observations into fixed-size states (``preprocess``: scaled floats for
 ``mlp``, compact-text token ids for ``lm``), evaluates a network on a batch of states (``q_of``) and builds
@@ -26,6 +28,8 @@ from torch import nn
 
 from lmag_core.actions import decode
 from lmag_core.agents.mlp import MLPQNetwork, StateScaler
+from lmag_core.agents.weights import load_exactly, save_weights
+from lmag_core.errors import ModelNotAvailableError
 from lmag_core.policy import Decision
 from lmag_core.runs import AGENT_FILE, RunFileError, damaged
 from lmag_core.variables import STATE_VARIABLES, flat_names
@@ -34,6 +38,7 @@ MLP_WEIGHTS = "model.safetensors"
 LM_DIR = "lm"
 AGENT_FORMAT_VERSION = 1
 AGENT_KINDS = ("mlp", "lm")
+WEIGHT_FORMS = ("full", "compact")  # agent.json "weights": as trained (the default), or a shipped policy's
 
 
 def split_batch(observations: dict) -> list[dict]:
@@ -73,6 +78,10 @@ class Agent(ABC):
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.network.parameters() if p.requires_grad]
 
+    def fit_to_states(self, states: np.ndarray) -> None:
+        """Fit what depends on the data, once, before the first update (the LM head's ``input_norm``)."""
+        return None  # the MLP's inputs are scaled by the schema ranges: nothing to fit
+
     @property
     @abstractmethod
     def state_size(self) -> int:
@@ -103,9 +112,21 @@ class Agent(ABC):
     def _meta(self) -> dict:
         return {"format_version": AGENT_FORMAT_VERSION, "agent": self.kind, "n_layers": self.n_layers}
 
+    def save(self, directory: str | Path, compact: bool = False) -> Path:
+        """Write ``agent.json`` and the weights into ``directory``; ``compact``: a shipped policy's form.
+
+        A compact LM agent in 'full' mode is refused (ValueError): its compact form would be the encoder.
+        """
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        meta = {**self._meta(), **({"weights": "compact"} if compact else {})}
+        self._save_weights(directory, compact)
+        (directory / AGENT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        return directory
+
     @abstractmethod
-    def save(self, directory: str | Path) -> Path:
-        """Write ``agent.json`` and the weights into ``directory``."""
+    def _save_weights(self, directory: Path, compact: bool) -> None:
+        """Write the weights (full or compact) into ``directory``."""
 
     @staticmethod
     def load(directory: str | Path) -> Agent:
@@ -129,11 +150,14 @@ class Agent(ABC):
         kind = meta.pop("agent", None)
         if kind not in AGENT_KINDS:
             raise RunFileError(path, f"unknown agent kind {kind!r}; known: {', '.join(AGENT_KINDS)}", todo)
+        form = meta.pop("weights", "full")
+        if form not in WEIGHT_FORMS:
+            raise RunFileError(path, f"unknown weights form {form!r}; known: {', '.join(WEIGHT_FORMS)}", todo)
         loader = MLPAgent._load if kind == "mlp" else LMAgent._load
         weights = directory / (MLP_WEIGHTS if kind == "mlp" else LM_DIR)
         try:
-            return loader(directory, meta)
-        except RunFileError:
+            return loader(directory, meta, form == "compact")
+        except (RunFileError, ModelNotAvailableError):  # already name the file, or the encoder, and the fix
             raise
         except (KeyError, TypeError) as err:  # agent.json lacks a field or holds one of the wrong type
             raise damaged(path, err, todo) from None
@@ -170,28 +194,25 @@ class MLPAgent(Agent):
         target.load_state_dict(self.network.state_dict())
         return target
 
-    def save(self, directory: str | Path) -> Path:
-        from safetensors.torch import save_file
+    def _meta(self) -> dict:
+        return {**super()._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
 
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        meta = {**self._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
-        (directory / AGENT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-        save_file(
-            {k: v.detach().contiguous() for k, v in self.network.state_dict().items()},
-            directory / MLP_WEIGHTS,
-        )
-        return directory
+    def _save_weights(self, directory: Path, compact: bool) -> None:
+        save_weights(self.network.state_dict(), directory / MLP_WEIGHTS, compact=compact)
 
     @classmethod
-    def _load(cls, directory: Path, meta: dict) -> MLPAgent:
+    def _load(cls, directory: Path, meta: dict, compact: bool = False) -> MLPAgent:
         from safetensors.torch import load_file
 
         known = {"n_layers", "hidden_sizes", "seed", "dueling"}
         if set(meta) - known:
             raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - known)}")
         agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False))
-        agent.network.load_state_dict(load_file(directory / MLP_WEIGHTS), strict=True)
+        if compact:  # every tensor, float16 values into the float32 parameters
+            load_exactly(agent.network, directory / MLP_WEIGHTS, agent.network.state_dict(),
+                         "ship the agent again (lmag ship --replace), or restore the folder from a copy")
+        else:
+            agent.network.load_state_dict(load_file(directory / MLP_WEIGHTS), strict=True)
         return agent
 
 
@@ -232,20 +253,19 @@ class LMAgent(Agent):
     def make_target(self) -> nn.Module:
         return self.network.make_target()
 
-    def save(self, directory: str | Path) -> Path:
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        (directory / AGENT_FILE).write_text(json.dumps(self._meta(), indent=2) + "\n")
-        self.network.save_pretrained(directory / LM_DIR)
-        return directory
+    def fit_to_states(self, states: np.ndarray) -> None:
+        self.network.fit_input_norm(torch.from_numpy(np.asarray(states)))
+
+    def _save_weights(self, directory: Path, compact: bool) -> None:
+        self.network.save_pretrained(directory / LM_DIR, compact=compact)
 
     @classmethod
-    def _load(cls, directory: Path, meta: dict) -> LMAgent:
+    def _load(cls, directory: Path, meta: dict, compact: bool = False) -> LMAgent:
         from lmag_core.agents.lm_qnetwork import LMQNetwork
 
         if set(meta) - {"n_layers"}:
             raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - {'n_layers'})}")
-        return cls(meta["n_layers"], network=LMQNetwork.from_pretrained(directory / LM_DIR))
+        return cls(meta["n_layers"], network=LMQNetwork.from_pretrained(directory / LM_DIR, compact=compact))
 
 
 def make_agent(config, n_layers: int) -> Agent:

@@ -1,0 +1,263 @@
+"""Run an experiment grid on Ray, one task per cell; read its state; write its table (``lmag experiment``).
+
+The grid is data (:mod:`lmag_core.grid`: ``experiments/<name>.toml``); one cell's work is
+:func:`lmag_core.cell.run_cell`. :func:`run_grid` sends every cell that has no ``result.json`` as a Ray task
+(``num_cpus`` each, one by default) to a local Ray started with this machine's CPUs, or to a running cluster
+(``address``). A task whose worker dies is run again once (Ray's ``max_retries``) and resumes from the
+cell's latest checkpoint; a grid killed as a whole is continued by the next ``run``. Run folders are
+``runs/experiments/<grid>/<cell>/`` in the checkout; on a cluster they must be on storage that every node
+sees at the same path, since each task writes its cell's folder where it runs.
+
+When every cell is done, ``run`` (and ``lmag experiment table`` at any time) writes
+``results/experiments/<grid>.csv`` and ``.md``: one row per cell with its metrics, seeds, seasons, wall time,
+commit and the command that made it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import socket
+from pathlib import Path
+
+import pandas as pd
+
+from lmag_core.cell import RESULT_FILE, STATES, cell_status, read_result, record_failure, run_cell
+from lmag_core.errors import LmagError
+from lmag_core.evaluation import to_markdown
+from lmag_core.grid import ROOT, Cell, Grid, load_grid
+from lmag_core.rewards import PRESETS
+
+RUNS = ROOT / "runs" / "experiments"
+RESULTS = ROOT / "results" / "experiments"
+TASK_RETRIES = 1  # a cell whose worker died is run once more in the same `run` (it resumes)
+FORWARDED_ENV = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")  # and every LMAG_* variable: the workers' set-up
+LOCAL_OBJECT_STORE_BYTES = 200 * 2**20  # tasks exchange a config and a small dict: keep /dev/shm free
+METRIC_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "return", *PRESETS)
+CLUSTER_NOTE = ("On a cluster (ray start --head on one machine, ray start --address=HEAD:6379 on the others, "
+                "then --address HEAD:6379 here), every node needs this checkout installed at the same path, "
+                "the DSSAT data (LMAG_DSSAT_DATA) and the run folders (--runs-dir) on storage every node sees at "
+                "the same path.")
+
+
+class RayClusterError(LmagError):
+    """Ray could not be started or reached."""
+
+
+def cell_dir(runs_dir: str | Path, cell: Cell) -> Path:
+    return Path(runs_dir) / cell.grid / cell.id
+
+
+# -- run ------------------------------------------------------------------------------------------------
+def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = None, cpus: int | None = None,
+             results_dir: str | Path | None = RESULTS, echo=print) -> dict[str, dict]:
+    """Run every cell of ``grid`` that is not done; returns each cell's outcome (``state``, ``error``).
+
+    Writes the grid's table to ``results_dir`` when every cell is done (None: no table).
+    """
+    runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
+    todo = [c for c in grid.cells if not (cell_dir(runs_dir, c) / RESULT_FILE).is_file()]
+    outcomes = {c.id: {"state": "done"} for c in grid.cells if c.id not in {t.id for t in todo}}
+    where = f"the Ray cluster at {address}" if address else f"a local Ray (CPUs: {cpus or os.cpu_count()})"
+    echo(f"{grid.name}: {len(grid.cells)} cells, {len(outcomes)} done, {len(todo)} to run on {where}; "
+         f"run folders in {runs_dir / grid.name}")
+    if todo:
+        outcomes.update(_run_on_ray(todo, runs_dir, address, cpus, echo))
+    if results_dir is not None and all(o["state"] == "done" for o in outcomes.values()):
+        csv, md = write_table(grid, runs_dir, results_dir)
+        echo(f"table: {csv} and {md.name}")
+    return {c.id: outcomes[c.id] for c in grid.cells}
+
+
+def _run_on_ray(cells: list[Cell], runs_dir: Path, address: str | None, cpus: int | None, echo) -> dict:
+    import ray
+
+    env_vars = {k: v for k, v in os.environ.items() if k in FORWARDED_ENV or k.startswith("LMAG_")}
+    options = {"logging_level": logging.WARNING, "runtime_env": {"env_vars": env_vars}}
+    try:
+        if address:
+            _check_reachable(address)
+            ray.init(address=address, **options)
+        else:
+            # 'local': a new Ray of our own, never a cluster that RAY_ADDRESS or an earlier `ray start` left named
+            ray.init(address="local", num_cpus=cpus or os.cpu_count(), include_dashboard=False,
+                     object_store_memory=LOCAL_OBJECT_STORE_BYTES, **options)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        todo = ("start one with `ray start --head` and pass the address it prints, or leave out --address "
+                "for a local Ray") if address else "check the Ray installation (python -c 'import ray; ray.init()')"
+        raise RayClusterError(f"Ray could not start{f' at {address}' if address else ''}: {err}; {todo}") from None
+    outcomes = {}
+    try:
+        task = ray.remote(max_retries=TASK_RETRIES)(run_cell)
+        pending = {task.options(num_cpus=c.num_cpus, name=c.id).remote(c, str(cell_dir(runs_dir, c))): c
+                   for c in cells}
+        while pending:
+            (ready,), _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(ready)
+            try:
+                outcome = ray.get(ready)
+            except ray.exceptions.RayError as err:
+                if isinstance(err, ray.exceptions.RayTaskError):  # outside run_cell's care: lmag missing on a node
+                    problem = getattr(err, "cause", None) or err
+                else:  # the worker died TASK_RETRIES + 1 times, or Ray lost the task
+                    problem = RayClusterError(f"the cell's Ray task died {TASK_RETRIES + 1} times "
+                                              f"({type(err).__name__}); the next `lmag experiment run` resumes it")
+                folder = cell_dir(runs_dir, cell)
+                folder.mkdir(parents=True, exist_ok=True)
+                outcome = {"state": "failed", "error": record_failure(folder, problem)}
+            outcomes[cell.id] = outcome
+            echo(_outcome_line(cell, outcome))
+    finally:
+        ray.shutdown()
+    return outcomes
+
+
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """A HOST:PORT that nothing answers at fails now, in words (ray.init would retry it for minutes)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return  # 'auto' and other forms Ray resolves itself
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise ConnectionError(f"nothing answers at {host}:{port} ({err.strerror or err})") from None
+
+
+def _outcome_line(cell: Cell, outcome: dict) -> str:
+    if outcome["state"] == "done":
+        m = outcome["metrics"]
+        return (f"done     {cell.id}: return {_fmt(m['return'])}, yield {_fmt(m['yield_kg_ha'])} kg/ha, "
+                f"{outcome['seasons']} seasons, {outcome['wall_s'] / 60:.1f} min")
+    return f"{outcome['state']:<8} {cell.id}: {outcome.get('error', '')}"
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+# -- status ---------------------------------------------------------------------------------------------
+def grid_status(grid: Grid, runs_dir: str | Path = RUNS) -> list[str]:
+    """One line per cell: state, seasons, best return so far, and the evaluation or the error."""
+    width = max(len(c.id) for c in grid.cells)
+    lines = []
+    for cell in grid.cells:
+        s = cell_status(cell_dir(runs_dir, cell))
+        lines.append(f"{s.state:<8} {cell.id:<{width}}  {s.seasons:>5} seasons  best return {_fmt(s.best_return):>8}"
+                     + (f"  {s.detail}" if s.detail else ""))
+    return lines
+
+
+# -- table ----------------------------------------------------------------------------------------------
+def grid_table(grid: Grid, runs_dir: str | Path = RUNS) -> pd.DataFrame:
+    """One row per cell: its axis values, seed, state, seasons, minutes, metrics, commit and command."""
+    rows = []
+    for cell in grid.cells:
+        folder = cell_dir(runs_dir, cell)
+        status = cell_status(folder)
+        row = {"cell": cell.id, **cell.values, "seed": cell.seed, "state": status.state, "seasons": status.seasons}
+        if status.state == "done":
+            result = read_result(folder)
+            row.update(seasons=result["seasons"], stopped=result["stopped"], train_minutes=result["train_s"] / 60,
+                       wall_minutes=result["wall_s"] / 60, **{k: result["metrics"].get(k) for k in METRIC_COLUMNS},
+                       commit=(result["commit"] or "") + ("+dirty" if result.get("dirty") else ""))
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    columns = ["cell", *grid.axes, "seed", "state", "seasons", "stopped", "train_minutes", "wall_minutes",
+               *METRIC_COLUMNS, "commit"]
+    return table.reindex(columns=columns).assign(command=grid.command)
+
+
+def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path = RESULTS) -> tuple[Path, Path]:
+    """``<results_dir>/<grid>.csv`` and ``.md`` (the command, commits, seeds and evaluation above the table)."""
+    results_dir = Path(results_dir)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    table = grid_table(grid, runs_dir)
+    csv, md = results_dir / f"{grid.name}.csv", results_dir / f"{grid.name}.md"
+    table.to_csv(csv, index=False)
+    e = grid.cells[0].evaluation
+    commits = sorted({_short_commit(c) for c in table["commit"].dropna() if c})
+    shown = table.drop(columns=["command", "stopped", "train_minutes"]).rename(columns={
+        "wall_minutes": "minutes", "n_kg_ha": "N (kg/ha)", "irrigation_mm": "W (mm)", "yield_kg_ha": "yield (kg/ha)",
+        "leaching_kg_ha": "leaching (kg/ha)"})
+    shown["commit"] = shown["commit"].map(_short_commit)
+    shown = shown.astype(object).where(shown.notna(), "-")  # a cell not done has no metrics yet
+    done = int((table["state"] == "done").sum())
+    weather = e.weather or "the site's default"
+    md.write_text(
+        f"# Experiment grid `{grid.name}`\n\n{grid.description}\n\n"
+        f"- command: `{grid.command}` (grid file `{_shown_path(grid.path)}`)\n"
+        f"- commit: {', '.join(f'`{c}`' for c in commits) or 'not recorded'}\n"
+        f"- seeds: {', '.join(map(str, grid.seeds))}\n"
+        f"- cells: {len(table)} ({done} done)\n"
+        f"- evaluation: greedy, the {e.checkpoint} checkpoint, {e.episodes} season(s) from seed {e.seed}, "
+        f"{weather} weather; `return` is under the cell's reward, RF1-RF5 under each "
+        "preset; minutes: training and evaluation wall clock\n\n" + to_markdown(shown.set_index("cell")))
+    return csv, md
+
+
+def _short_commit(commit: object) -> object:
+    """'f928662a7fdf+dirty' for a full hash (+dirty); anything else (no commit) as it is."""
+    if not isinstance(commit, str) or not commit:
+        return commit
+    return commit[:12] + ("+dirty" if commit.endswith("+dirty") else "")
+
+
+def _shown_path(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+# -- the command ----------------------------------------------------------------------------------------
+def add_experiment_parser(commands) -> None:
+    """``lmag experiment run|status|table`` into the ``lmag`` subparsers (handler: :func:`experiment_command`)."""
+    parser = commands.add_parser("experiment", help="run a grid of training cells on Ray (experiments/*.toml)",
+                                 description="Experiment grids as data (docs/experiments.md): run their cells "
+                                             "on Ray, see their state, write their table.", epilog=CLUSTER_NOTE)
+    sub = parser.add_subparsers(dest="action", required=True, metavar="{run,status,table}")
+    grid_help = "a grid name (experiments/<name>.toml in the checkout) or the path to a grid .toml file"
+    runs_help = f"the folder of the grids' run folders (default {_shown_path(RUNS)}; on a cluster: shared storage)"
+    results_help = f"where the table goes (default {_shown_path(RESULTS)})"
+    r = sub.add_parser("run", help="train and evaluate every cell that is not done, one Ray task each",
+                       description="Run a grid's cells on Ray: done cells are skipped, interrupted ones resume.",
+                       epilog=CLUSTER_NOTE)
+    r.add_argument("grid", help=grid_help)
+    r.add_argument("--address", metavar="RAY_ADDRESS",
+                   help="a running Ray cluster (ray start --head prints it); the run folders must then be on "
+                        "storage every node sees at the same path. Default: a local Ray, stopped afterwards")
+    r.add_argument("--cpus", type=int, default=None, help="CPUs of the local Ray (default: this machine's)")
+    r.add_argument("--runs-dir", default=str(RUNS), help=runs_help)
+    r.add_argument("--results-dir", default=str(RESULTS), help=results_help)
+    s = sub.add_parser("status", help="one line per cell: done, running, failed or pending",
+                       description="The state of each cell, read from its run folder.")
+    s.add_argument("grid", help=grid_help)
+    s.add_argument("--runs-dir", default=str(RUNS), help=runs_help)
+    t = sub.add_parser("table", help="write results/experiments/<grid>.csv and .md from the cells done so far",
+                       description="The grid's table from the cells' result.json files.")
+    t.add_argument("grid", help=grid_help)
+    t.add_argument("--runs-dir", default=str(RUNS), help=runs_help)
+    t.add_argument("--results-dir", default=str(RESULTS), help=results_help)
+
+
+def experiment_command(args: argparse.Namespace) -> int:
+    """The handler of ``lmag experiment``: 0 when the asked-for cells are done (run) or always (status, table)."""
+    from lmag_core.errors import ConfigError
+
+    grid = load_grid(args.grid)
+    if args.action == "run":
+        if args.cpus is not None and (args.cpus < 1 or args.address):
+            raise ConfigError("--cpus must be a positive integer, and only for a local Ray (not with --address)")
+        outcomes = run_grid(grid, args.runs_dir, address=args.address, cpus=args.cpus, results_dir=args.results_dir)
+        return 0 if all(o["state"] == "done" for o in outcomes.values()) else 1
+    if args.action == "status":
+        print("\n".join(grid_status(grid, args.runs_dir)))
+        return 0
+    csv, md = write_table(grid, args.runs_dir, args.results_dir)
+    print(f"table: {csv} and {md.name}")
+    return 0
+
+
+__all__ = ["RESULTS", "RUNS", "STATES", "RayClusterError", "add_experiment_parser", "cell_dir", "experiment_command",
+           "grid_status", "grid_table", "run_grid", "write_table"]
