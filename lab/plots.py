@@ -196,18 +196,50 @@ def returns_figure(table: pd.DataFrame, columns: Sequence[str] = tuple(PRESETS),
     return _figure(fig, widget)
 
 
-def learning_curves_figure(curves: pd.DataFrame, references: pd.DataFrame, widget: bool = False,
-                           height: int = 380) -> go.Figure:
-    """Greedy return against training minutes per run (the paper's Figure 2), with each site's reference lines."""
+RETURN_FLOOR = -500.0  # learning curves start thousands of $/ha below zero: drawn at the floor, as ▼
+
+
+def _curve_trace(run: pd.DataFrame, name: str, group: str, **style) -> go.Scatter:
+    """One run's return against minutes; points below :data:`RETURN_FLOOR` sit on it as ▼ (hover: the value)."""
+    y = run["return"].to_numpy(dtype=float)
+    below = y < RETURN_FLOOR
+    return go.Scatter(x=run["minutes"], y=np.maximum(y, RETURN_FLOOR), mode="lines+markers", name=name,
+                      legendgroup=group, meta=group, customdata=y,
+                      marker=dict(symbol=np.where(below, "triangle-down", "circle")),
+                      hovertemplate="%{x:.1f} min: return %{customdata:,.1f}<extra>" + name + "</extra>", **style)
+
+
+CLASS_CURVE_LABELS = {"greedy": "greedy evaluations", "training": "training seasons' returns (ε-greedy)"}
+
+
+def learning_curves_figure(curves: pd.DataFrame, references: pd.DataFrame, class_runs: pd.DataFrame | None = None,
+                           widget: bool = False, height: int = 380) -> go.Figure:
+    """Greedy return against training minutes per run (the paper's Figure 2), with each site's reference lines.
+
+    ``curves`` are the committed full runs (``lmag_core.results.learning_curves``; traces in legend group
+    ``"full run"``). ``class_runs`` (``lmag_core.results.run_curve`` frames, concatenated) are drawn on the
+    same axes, dashed, in group ``"this class"``: their greedy evaluations, or, for runs too short to have any,
+    their training seasons' returns, labelled as such. Each trace names its site; when the class trained on
+    another site than the full runs the title says that their dollars are not comparable.
+    """
     fig = go.Figure()
     for (agent, site, seed), run in curves.groupby(["agent", "site", "seed"]):
-        fig.add_trace(go.Scatter(x=run["minutes"], y=run["return"], mode="lines+markers",
-                                 name=f"{agent} {site} seed {seed}"))
+        fig.add_trace(_curve_trace(run, f"{agent} {site} seed {seed}: full run", "full run"))
+    title = "Greedy return while training"
+    if class_runs is not None and len(class_runs):
+        for (agent, site, seed, kind), run in class_runs.groupby(["agent", "site", "seed", "curve"]):
+            fig.add_trace(_curve_trace(run, f"{agent} {site} seed {seed}: this class, {CLASS_CURVE_LABELS[kind]}",
+                                       "this class", line=dict(dash="dash")))
+        other = sorted(set(class_runs["site"]) - set(curves["site"]))
+        if other and len(curves):
+            title += (f"<br><sup>class runs on {', '.join(other)}, full runs on {', '.join(sorted(set(curves['site'])))}"
+                      ": other set-ups, so compare the shapes, not the dollars</sup>")
     for _, ref in references.iterrows():
         fig.add_hline(y=ref["baseline_return"], line_dash="dash", line_color="gray",
                       annotation_text=f"{ref['baseline']} ({ref['site']})")
         fig.add_hline(y=ref["best_schedule_return"], line_dash="dot", line_color="black",
                       annotation_text=f"best schedule found by search ({ref['site']})")
-    fig.update_layout(height=height, title="Greedy return while training", xaxis_title="training minutes",
-                      yaxis_title="return ($/ha)", yaxis_range=[-500, None], margin=dict(l=60, r=20, t=50, b=40))
+    fig.update_layout(height=height, title=title, xaxis_title="training minutes",
+                      yaxis_title=f"return (▼: below {RETURN_FLOOR:,.0f})", yaxis_range=[RETURN_FLOOR - 100, None],
+                      margin=dict(l=60, r=20, t=60, b=40))
     return _figure(fig, widget)

@@ -48,15 +48,15 @@ from .schedule import (
 )
 from .totals import SeasonTotals
 
-METHOD = "random+local"
-RANDOM_SHARE = 0.2  # of the budget spent on random schedules before the local search
+METHOD = "random+iterated-local"  # random schedules, then iterated local search
+RANDOM_SHARE = 0.1  # of the budget on random schedules first (0.2 found less in 1,000: docs/schedule_search.md)
 N_EVENTS = (2, 5)  # N events of a random schedule (inclusive range)
 N_PRIOR_KG_HA = (40.0, 80.0)  # the amounts of a random schedule's N events
 N_WINDOW = 0.75  # random N falls in the first 3/4 of the season: N taken up during grain fill is little
 IRRIGATIONS = (0, 12)  # irrigation events of a random schedule (inclusive range)
 MAX_SHIFT_DAYS = 7  # how far one move shifts an event
 EXTRA_MOVE_P = (0.3, 0.1)  # chance of a second, and of a third, move in one neighbour (to leave local optima)
-STALL_EVALUATIONS = 150  # evaluations without a better neighbour before the search restarts near the best
+STALL_EVALUATIONS = 80  # evaluations without a better neighbour before the search restarts near the best
 KICK_MOVES = 3  # neighbour steps from the best to the restart point (far enough to leave its basin)
 PROPOSALS_PER_EVALUATION = 50  # a search that proposes only schedules already run stops after this many
 PROGRESS_EVERY = 100  # evaluations between progress lines (a new best is always printed)
@@ -107,11 +107,16 @@ def neighbour(events: tuple[Event, ...], rng: np.random.Generator, horizon: int)
     return _events(days)
 
 
+def _grid(which: int) -> tuple[float, float]:
+    """(step, largest amount) of nitrogen (``which`` 0, kg N/ha) or irrigation (1, mm) on the action grid."""
+    return (N_STEP_KG_HA, N_LEVELS[-1]) if which == 0 else (IRRIGATION_STEP_MM, IRRIGATION_LEVELS[-1])
+
+
 def _move(days: Days, rng: np.random.Generator, horizon: int) -> None:
     """One local move on ``days`` (in place): shift an amount, step an amount, add or remove an event."""
     kind = rng.choice(("shift", "step", "add", "remove")) if days else "add"
     which = int(rng.integers(2))  # 0: nitrogen, 1: irrigation
-    step, top = (N_STEP_KG_HA, N_LEVELS[-1]) if which == 0 else (IRRIGATION_STEP_MM, IRRIGATION_LEVELS[-1])
+    step, top = _grid(which)
     if kind == "add":  # any amount of the grid: a dry site needs hundreds of mm, 6 at a time is slow
         d = int(rng.integers(1, horizon + 1))
         amounts = days.setdefault(d, [0.0, 0.0])
@@ -123,7 +128,7 @@ def _move(days: Days, rng: np.random.Generator, horizon: int) -> None:
         return
     if days[d][which] == 0:  # the event has none of that input: move the one it has
         which = 1 - which
-        step, top = (N_STEP_KG_HA, N_LEVELS[-1]) if which == 0 else (IRRIGATION_STEP_MM, IRRIGATION_LEVELS[-1])
+        step, top = _grid(which)
     if kind == "step":
         days[d][which] = float(np.clip(days[d][which] + step * rng.choice((-1, 1)), 0.0, top))
     else:  # shift: the amount moves to another day that has none of it

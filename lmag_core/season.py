@@ -10,25 +10,33 @@ for any day so far, under any reward weights; its totals are a :class:`~lmag_cor
 The policy is anything :func:`lmag_core.catalog.load_policy` accepts: a baseline name, ``"manual"``
 (nothing unless overridden), a training run or agent folder, or a policy object.
 
-:func:`score_policies` tabulates N, irrigation, yield and the return under every preset (the paper's
-table, as numbers, through ``lmag_core.evaluation``); :func:`untrained_agent` makes a fresh agent to look at.
+:func:`management_days` lists the days a season's policy fertilised or irrigated, with the Q-value margins
+behind each choice. :func:`score_policies` tabulates N, irrigation, yield and the return under every preset
+(the paper's table, as numbers, through ``lmag_core.evaluation``) and :func:`rewards_beaten` reads it against
+a baseline; :func:`shipped_policies` names the trained policies that come with lmag for a site or a reward,
+:func:`trained_reward_scale` the units of an agent's Q-values; :func:`untrained_agent` makes a fresh agent to
+look at.
 
 Nothing here imports Jupyter or plotting libraries.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+import math
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from . import runs, shipped
+from .actions import encode
 from .catalog import load_policy
 from .env import DSSATMaizeEnv
 from .policy import MANUAL, Decision
-from .rewards import RewardWeights, as_weights
+from .rewards import PRESETS, RewardWeights, as_weights
 from .totals import SeasonTotals
 from .variables import scalar, variable
 
@@ -198,12 +206,93 @@ class Season:
         self.env.close()
 
 
+# The columns of management_days: the decision day and its state's dap and date, the amounts, the margins.
+MANAGEMENT_COLUMNS = ("day", "dap", "date", "n_kg_ha", "irrigation_mm", "q_margin_vs_nothing", "q_margin_vs_next_best")
+NOTHING = encode(0.0, 0.0)  # the action "no N, no water"
+
+
+def management_days(season: Season, reward_scale: float | None = None) -> pd.DataFrame:
+    """The days on which ``season``'s policy chose to fertilise or irrigate, and by how much its Q-values preferred it.
+
+    One row per decision with N > 0 or irrigation > 0 (columns :data:`MANAGEMENT_COLUMNS`): ``day`` is the
+    day the policy decided on (its state is that day's, the one the stepper shows at *View day*); the amounts
+    are what it chose and are applied on ``day + 1``. ``q_margin_vs_nothing`` is Q(chosen) − Q(no N, no
+    water); ``q_margin_vs_next_best`` is Q(chosen) − the best other action's Q: positive for a greedy choice
+    (how close the call was), negative on a day a caller overrode the policy against its Q-values.
+
+    The margins are in the agent's Q units: return to go × the ``reward_scale`` it was trained with (the lab
+    recipe's 1e-3: thousands of $/ha under RF1). With ``reward_scale`` (e.g. from :func:`trained_reward_scale`)
+    two more columns, ``..._reward``, give them in the reward's own units (margin / reward_scale; $/ha under
+    RF1). They are NaN when the policy has no Q-values (a baseline) or the amounts are off the 25-action grid.
+    """
+    rows = []
+    for record in season.history:
+        decision = record.decision
+        if decision is None or (decision.n_kg_ha <= 0 and decision.irrigation_mm <= 0):
+            continue
+        vs_nothing = vs_next_best = math.nan
+        chosen = decision.action
+        if decision.q_values is not None and chosen is not None:
+            q = np.asarray(decision.q_values, dtype=np.float64)
+            vs_nothing = float(q[chosen] - q[NOTHING])
+            vs_next_best = float(q[chosen] - np.delete(q, chosen).max())
+        rows.append({"day": record.day, "dap": scalar(record.obs, "dap"), "date": record.date,
+                     "n_kg_ha": decision.n_kg_ha, "irrigation_mm": decision.irrigation_mm,
+                     "q_margin_vs_nothing": vs_nothing, "q_margin_vs_next_best": vs_next_best})
+    frame = pd.DataFrame(rows, columns=list(MANAGEMENT_COLUMNS)).astype(
+        {"day": int, "dap": float, "n_kg_ha": float, "irrigation_mm": float, "q_margin_vs_nothing": float,
+         "q_margin_vs_next_best": float})
+    if reward_scale is not None:
+        for column in ("q_margin_vs_nothing", "q_margin_vs_next_best"):
+            frame[f"{column}_reward"] = frame[column] / reward_scale
+    return frame
+
+
+def trained_reward_scale(spec: Any) -> float | None:
+    """The ``reward_scale`` the agent ``spec`` was trained with, i.e. the units of its Q-values (reward × scale).
+
+    Known for a shipped policy's name (its manifest) and a training run folder (its config); None for
+    anything else (a baseline, an agent folder or object, whose config is not kept with it).
+    """
+    if isinstance(spec, str) and spec in shipped.names():
+        return float(shipped.trained_on(spec).reward_scale)
+    if isinstance(spec, str | os.PathLike) and runs.is_run_folder(spec):
+        from .training import read_config
+
+        return float(read_config(spec).reward_scale)
+    return None
+
+
+def shipped_policies(site: str | None = None, reward: str | None = None) -> list[str]:
+    """The shipped policies' names (``<site>/<reward>/<agent>``, sorted) trained on ``site`` and/or ``reward``.
+
+    ``reward`` is a preset name, or custom weights spelled as in the names (``_`` for ``,``).
+    """
+    def keep(name: str) -> bool:
+        trained_site, trained_reward, _ = name.split("/")
+        return site in (None, trained_site) and reward in (None, trained_reward)
+
+    return [name for name in shipped.names() if keep(name)]
+
+
+def rewards_beaten(table: pd.DataFrame, baseline: str, columns: Sequence[str] = tuple(PRESETS)) -> dict[str, list[str]]:
+    """For every policy of a :func:`score_policies` table but ``baseline``: the reward columns under which its
+    return is higher than ``baseline``'s (a row of the same table)."""
+    scores = table.set_index("policy")[list(columns)]
+    if baseline not in scores.index:
+        raise KeyError(f"{baseline!r} is not a row of the table (policies: {', '.join(map(str, scores.index))})")
+    reference = scores.loc[baseline]
+    return {str(policy): [c for c in columns if row[c] > reference[c]]
+            for policy, row in scores.iterrows() if policy != baseline}
+
+
 def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "florida", weather: str | None = None,
                    episodes: int = 1, seed: int = 0, reward: Any = None) -> pd.DataFrame:
     """The paper's table as numbers: one row per policy, mean over ``episodes`` seasons (seeds seed, seed+1, ...).
 
-    ``policies`` maps a row label to a baseline name, an agent or a run/agent folder (a list of baseline
-    names works too). Columns: ``policy`` and ``lmag_core.evaluation.METRICS`` (N kg/ha, irrigation mm, yield
+    ``policies`` maps a row label to anything :func:`~lmag_core.catalog.load_policy` accepts: a baseline
+    name, a shipped policy's name (``florida-1982/RF1/mlp``), an agent, a run or agent folder (a list of
+    names works too, each its own label). Columns: ``policy`` and ``lmag_core.evaluation.METRICS`` (N kg/ha, irrigation mm, yield
     kg/ha, leaching kg N/ha, RF1–RF5 returns), plus ``return`` under ``reward`` when given (e.g. custom weights).
     Seasons are run by ``lmag_core.evaluation.evaluate``.
     """
@@ -233,4 +322,5 @@ def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "fro
     return make_agent(DQNConfig.for_agent(kind, site=site, lm={"mode": lm_mode}, seed=seed), n_layers)
 
 
-__all__ = ["MANUAL", "DayRecord", "Decision", "Season", "score_policies", "untrained_agent"]
+__all__ = ["MANAGEMENT_COLUMNS", "MANUAL", "DayRecord", "Decision", "Season", "management_days", "rewards_beaten",
+           "score_policies", "shipped_policies", "trained_reward_scale", "untrained_agent"]

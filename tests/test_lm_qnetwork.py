@@ -357,3 +357,26 @@ def test_input_norm_off_leaves_fit_a_no_op(minilm):
         q = net.q_values(ids)
         net.fit_input_norm(ids)
         np.testing.assert_allclose(net.q_values(ids), q, atol=0)
+
+
+def test_project_pooling_keeps_a_slot_per_token_and_caches_the_token_vectors(minilm):
+    net = network(minilm, mode="frozen", pooling="project", token_dim=8, input_norm=True, seed=1)
+    ids = compact_ids(16)
+    with torch.no_grad():
+        net.fit_input_norm(ids)
+        q = net.q_values(ids)
+        assert q.shape == (16, 25)
+        store = next(iter(net.cache._stores.values()))
+        assert store.data.shape[1:] == (27, 384)  # the frozen token vectors; the projection trains
+        np.testing.assert_allclose(net.q_values(ids, use_cache=False), q, atol=1e-4)
+    assert net.head[1][0].project.weight.requires_grad
+    # each variable has its own slot: changing one value moves that token's slot most (attention spreads a
+    # little of the change to the others)
+    other = ids.copy()
+    other[:, 5] = default_token_table().ids(np.array([[7] * 25]))[0, 5]
+    with torch.no_grad():
+        a, b = (net.head[1][0](net.head[0](net.head_input(x))).reshape(16, 27, 8) for x in (ids, other))
+    change = (a - b).abs().mean(dim=(0, 2))
+    assert int(change.argmax()) == 5
+    with pytest.raises(ValueError, match="project pooling needs exactly 27 tokens"):
+        net.q_values(ids[:, :20])

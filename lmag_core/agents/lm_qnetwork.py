@@ -3,7 +3,9 @@
 ``LMQNetwork`` = encoder (e.g. all-MiniLM-L6-v2, DistilBERT) + head ``pooled -> 512 -> 256 -> 25`` (ReLU,
 built by ``mlp_layers`` like the MLP agent's network).
 Pooling: ``flatten`` (the paper: all 27 token vectors concatenated, head input 27 * hidden), ``cls`` (the
-[CLS] vector) or ``mean`` (masked mean, for variable-length descriptive text).
+[CLS] vector), ``mean`` (masked mean, for variable-length descriptive text) or ``project`` (each token vector
+projected to ``token_dim`` by one trained linear layer shared by all positions, then concatenated: flatten's
+one-slot-per-variable layout at a fraction of its width).
 
 Training modes (``LMQNetworkConfig.mode``), chosen for CPUs:
 
@@ -60,7 +62,8 @@ from lmag_core.config import JSONConfig
 
 # The one list of each choice of LMQNetworkConfig (mode, pooling); the training config and CLI import them.
 MODES = ("full", "top-k", "frozen")
-POOLINGS = ("flatten", "cls", "mean")
+POOLINGS = ("flatten", "cls", "mean", "project")
+PER_TOKEN = ("flatten", "project")  # poolings that keep one slot per token: the text's length is fixed
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 BACKBONE_DIR = "backbone"
@@ -80,6 +83,7 @@ class LMQNetworkConfig(JSONConfig):
     top_k: int = 1  # trainable top layers in 'top-k' mode
     pooling: str = "flatten"  # POOLINGS: 'flatten' (paper: all token vectors concatenated), 'cls' or 'mean'
     seq_len: int = 27  # token count the flatten head expects ([CLS] + 25 values + [SEP] for Florida)
+    token_dim: int = 16  # 'project' pooling: each token's vector is projected to this many values
     hidden_sizes: tuple[int, ...] = (512, 256)  # head layers after pooling (paper: 512, 256)
     n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
     dueling: bool = False  # head ends in value + advantage streams (set from the training config's `dueling`)
@@ -97,7 +101,7 @@ class LMQNetworkConfig(JSONConfig):
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling must be one of {POOLINGS}, got {self.pooling!r}")
-        for name in ("top_k", "seq_len", "n_actions", "cache_size"):
+        for name in ("top_k", "seq_len", "token_dim", "n_actions", "cache_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if any(h < 1 for h in self.hidden_sizes):
@@ -214,10 +218,14 @@ class LMQNetwork(nn.Module):
         if self.frozen_cached:
             self.embeddings.requires_grad_(False)
             self.lower.requires_grad_(False)
-        pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
+        head_inputs = {"flatten": config.seq_len * self.hidden_size, "project": config.seq_len * config.token_dim}
+        pooled = head_inputs.get(config.pooling, self.hidden_size)
         self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed, config.dueling)  # "head.*"
+        if config.pooling == "project":  # the projection is trained: it is the head's first layer
+            self.head = nn.Sequential(TokenProjection(self.hidden_size, config.token_dim, config.seed), self.head)
         if config.input_norm:  # "head.0.mean"/"head.0.std", then the layers as "head.1.*"
-            self.head = nn.Sequential(Standardise(pooled), self.head)
+            shape = (config.seq_len, self.hidden_size) if config.pooling == "project" else (pooled,)
+            self.head = nn.Sequential(Standardise(shape), self.head)
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
         self.train()
 
@@ -309,14 +317,15 @@ class LMQNetwork(nn.Module):
     def _check_flatten_length(self, length: int) -> None:
         if length != self.config.seq_len:
             raise ValueError(
-                f"flatten pooling needs exactly {self.config.seq_len} tokens, got {length}; "
+                f"{self.config.pooling} pooling needs exactly {self.config.seq_len} tokens, got {length}; "
                 "use the compact encoder or pooling='cls'/'mean' for variable-length text"
             )
 
     def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        if self.config.pooling == "flatten":
+        if self.config.pooling in PER_TOKEN:
             self._check_flatten_length(hidden.shape[1])
-            return hidden.reshape(hidden.shape[0], -1)
+            # 'project' hands the head every token's vector: its first layer projects and concatenates them
+            return hidden.reshape(hidden.shape[0], -1) if self.config.pooling == "flatten" else hidden
         if self.config.pooling == "cls":
             return hidden[:, 0]
         weights = mask.to(hidden.dtype).unsqueeze(-1)
@@ -325,7 +334,7 @@ class LMQNetwork(nn.Module):
     def head_input(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
         """The pooled vectors (N, pooled size) the head reads; the cache serves frozen layers."""
         ids, mask = self._inputs(input_ids, attention_mask)
-        if self.config.pooling == "flatten":  # fail before any encoder work
+        if self.config.pooling in PER_TOKEN:  # fail before any encoder work
             self._check_flatten_length(ids.shape[1])
         if self.config.mode == "frozen":  # nothing trains before the head: cache its pooled input
             return self._cached(ids, mask, use_cache, self._frozen_head_input)
@@ -424,15 +433,28 @@ class LMQNetwork(nn.Module):
         return net
 
 
+class TokenProjection(nn.Module):
+    """(N, length, hidden) -> (N, length * dim): one linear map shared by every token, then concatenated."""
+
+    def __init__(self, hidden: int, dim: int, seed: int) -> None:
+        super().__init__()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + 1)  # not the MLP layers' draws
+            self.project = nn.Linear(hidden, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.project(x).flatten(1)
+
+
 class Standardise(nn.Module):
     """``(x - mean) / std`` per dimension, with fixed statistics (buffers) set by :meth:`fit`."""
 
     MIN_STD = 1e-2  # a dimension nearly constant in the fitted states must not blow up when it moves later
 
-    def __init__(self, size: int) -> None:
+    def __init__(self, shape: tuple[int, ...]) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.zeros(size))
-        self.register_buffer("std", torch.ones(size))
+        self.register_buffer("mean", torch.zeros(shape))
+        self.register_buffer("std", torch.ones(shape))
 
     def fit(self, x: torch.Tensor) -> None:
         self.mean.copy_(x.mean(0))

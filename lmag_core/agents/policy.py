@@ -231,9 +231,9 @@ class LMAgent(Agent):
         seq_len = len(self.state_names) + 2  # [CLS] + one token per value + [SEP]
         if network is None:
             config = lm_config or LMQNetworkConfig(seq_len=seq_len)
-            if config.pooling == "flatten" and config.seq_len != seq_len:
+            if config.pooling in ("flatten", "project") and config.seq_len != seq_len:
                 raise ValueError(
-                    f"flatten pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
+                    f"{config.pooling} pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
                     f"got {config.seq_len}"
                 )
             network = LMQNetwork(config)
