@@ -321,6 +321,8 @@ def _evaluate(args) -> int:
     if args.reward:
         _check_reward(args.reward)
     policy = load_policy(args.policy, args.checkpoint)
+    if "torch" in sys.modules:  # an agent acts on one state a day: threads only contend with DSSAT's processes
+        sys.modules["torch"].set_num_threads(1)
     name = args.policy if args.policy in BASELINES or ship_name else policy.name if scheduled else Path(args.policy).name
     if args.noise:
         table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
