@@ -148,17 +148,19 @@ def plot(curves: pd.DataFrame, references: dict) -> None:
     import matplotlib.pyplot as plt
 
     sites = list(references)
-    fig, axes = plt.subplots(1, len(sites), figsize=(6 * len(sites), 4.2), squeeze=False)
-    for ax, site in zip(axes[0], sites, strict=True):
-        for (agent, seed), curve in curves[curves["site"] == site].groupby(["agent", "seed"]):
-            ax.plot(curve["minutes"], curve["return"].clip(lower=-500), label=f"{agent} seed {seed}",
-                    color={"mlp": "tab:blue", "lm": "tab:red"}[agent], alpha=0.6 + 0.2 * (seed == 0))
-        ax.axhline(references[site]["baseline"], color="gray", ls="--", label=f"{get_site(site).baseline}")
-        ax.axhline(references[site]["best_schedule"], color="black", ls=":", label="best schedule (search)")
-        ax.axhline(FRACTION * references[site]["best_schedule"], color="black", ls="-", lw=0.5, label="90%")
-        ax.set(title=f"{site}, {REWARD}, greedy", xlabel="training minutes (2 workers, 2-core CPU)",
-               ylabel="return ($/ha; below -500 clipped)")
-        ax.legend(fontsize=7)
+    # against minutes (what a lab waits) and against seasons (what a busy machine does not change)
+    fig, axes = plt.subplots(2, len(sites), figsize=(6 * len(sites), 8.4), squeeze=False)
+    for row, (x, xlabel) in enumerate([("minutes", "training minutes (2 workers, 2-core CPU)"),
+                                       ("seasons", "training seasons")]):
+        for ax, site in zip(axes[row], sites, strict=True):
+            for (agent, seed), curve in curves[curves["site"] == site].groupby(["agent", "seed"]):
+                ax.plot(curve[x], curve["return"].clip(lower=-500), label=f"{agent} seed {seed}",
+                        color={"mlp": "tab:blue", "lm": "tab:red"}[agent], alpha=0.6 + 0.2 * (seed == 0))
+            ax.axhline(references[site]["baseline"], color="gray", ls="--", label=f"{get_site(site).baseline}")
+            ax.axhline(references[site]["best_schedule"], color="black", ls=":", label="best schedule (search)")
+            ax.axhline(FRACTION * references[site]["best_schedule"], color="black", ls="-", lw=0.5, label="90%")
+            ax.set(title=f"{site}, {REWARD}, greedy", xlabel=xlabel, ylabel="return ($/ha; below -500 clipped)")
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(RESULTS / "figure2.png", dpi=110)
 

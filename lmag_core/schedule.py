@@ -20,6 +20,7 @@ its season gave (:class:`Outcome`) and how it was found (:class:`SearchRecord`).
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 import os
 from collections.abc import Iterable, Mapping
@@ -100,6 +101,7 @@ class SearchRecord(JSONConfig):
     wall_s: float  # wall-clock seconds of the search
     commit: str  # git commit of the code ("-dirty": with uncommitted changes)
     interrupted: bool = False  # stopped by Ctrl-C before the budget was spent
+    start: tuple[str, ...] = ()  # the schedules evaluated first (warm start), as given
 
 
 @dataclass(frozen=True)
@@ -336,8 +338,6 @@ def load_schedule(spec: str | os.PathLike) -> Schedule:
 
 
 def _read_json(text: str, where: str) -> dict:
-    import json
-
     try:
         return json.loads(text)
     except json.JSONDecodeError as err:

@@ -14,8 +14,10 @@ finds is therefore a reference an agent trained on that weather should approach 
    the new point. After ``STALL_EVALUATIONS`` without one, the search restarts from the best moved by
    ``KICK_MOVES`` neighbour steps (iterated local search: a hill climb alone stops in the first optimum).
 
-A schedule already evaluated is not run again (it costs no budget). The search is deterministic for a seed,
-prints its progress, and Ctrl-C stops it after the running evaluation with the best schedule so far.
+Schedules given as ``start`` (e.g. the site's schedules for the other rewards) are evaluated first, so the
+result is at least as good as the best of them. A schedule already evaluated is not run again (it costs no
+budget). The search is deterministic for a seed, prints its progress, and Ctrl-C stops it after the running
+evaluation with the best schedule so far.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +47,7 @@ from .schedule import (
     Schedule,
     ScheduleEvaluator,
     SearchRecord,
+    load_schedule,
 )
 from .totals import SeasonTotals
 
@@ -178,8 +181,10 @@ def _stop_on_interrupt() -> Iterator[dict]:
 class _Search:
     """One search's state: what was evaluated, the best schedule, and the schedule the local search is at."""
 
-    def __init__(self, evaluator: ScheduleEvaluator, rng: np.random.Generator, budget: int):
+    def __init__(self, evaluator: ScheduleEvaluator, rng: np.random.Generator, budget: int,
+                 start: list[tuple[Event, ...]]):
         self.evaluator, self.rng, self.budget = evaluator, rng, budget
+        self.start = list(start)  # schedules to evaluate before any random one
         self.n_random = max(1, round(RANDOM_SHARE * budget))
         self.horizon = evaluator.null_harvest_dap + MAX_SHIFT_DAYS  # a season with more N may last longer
         self.history: list[float] = []  # the return of each evaluation
@@ -190,8 +195,11 @@ class _Search:
         self.kick = False  # the proposal restarts the local search from a perturbed best
 
     def propose(self) -> tuple[Event, ...]:
-        """A random schedule first, then a neighbour of the current one (of the best, perturbed, when stuck)."""
+        """The start schedules, random ones, then a neighbour of the current one (of the best, perturbed,
+        when stuck)."""
         self.kick = False
+        if self.start:
+            return self.start.pop(0)
         if len(self.history) < self.n_random or self.current is None:
             return random_schedule(self.rng, self.evaluator.null_harvest_dap)
         if self.stalled >= STALL_EVALUATIONS:
@@ -221,24 +229,28 @@ class _Search:
 
 
 def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed: int = 0,
-             weather: str | None = None, progress: Callable[[str], None] | None = print) -> SearchResult:
+             weather: str | None = None, progress: Callable[[str], None] | None = print,
+             start: Iterable[str | os.PathLike | Schedule] = ()) -> SearchResult:
     """The best open-loop schedule found in ``budget`` DSSAT evaluations (random, then local search).
 
-    Deterministic for a ``seed``; ``progress`` gets a line per new best and every ``PROGRESS_EVERY``
-    evaluations (None: silent). Ctrl-C ends the search early with the best so far
-    (``schedule.search.interrupted``).
+    ``start``: schedules (names, files or Schedules, e.g. those found for the site's other rewards) evaluated
+    first, within the budget: the result is then at least as good as the best of them. Deterministic for a
+    ``seed`` and ``start``; ``progress`` gets a line per new best and every ``PROGRESS_EVERY`` evaluations
+    (None: silent). Ctrl-C ends the search early with the best so far (``schedule.search.interrupted``).
     """
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise ConfigError(f"budget={budget!r} must be a positive integer (DSSAT evaluations)")
     spec = get_site(site)
     weather = check_weather(spec, weather)
     label = _reward_label(reward)
+    starts = [s if isinstance(s, Schedule) else load_schedule(s) for s in start]
+    start_names = tuple(s.name if isinstance(s, Schedule) else os.fspath(s) for s in start)
     say = progress or (lambda line: None)
     started = time.perf_counter()
     interrupted, said = False, 0  # said: evaluations at the last progress line
     with ScheduleEvaluator(spec.name, reward, weather, weather_seed=FIXED_WEATHER_SEED) as evaluator, \
             _stop_on_interrupt() as flag:
-        search = _Search(evaluator, np.random.default_rng(seed), budget)
+        search = _Search(evaluator, np.random.default_rng(seed), budget, [s.events for s in starts])
         history, proposals = search.history, 0
         try:
             while len(history) < budget and proposals < PROPOSALS_PER_EVALUATION * budget and not flag["stop"]:
@@ -259,7 +271,8 @@ def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed:
     if said != len(history):  # the last line reports the end
         say(_progress_line(spec.name, label, len(history), budget, search.best, wall_s))
     events, totals = search.best
-    record = SearchRecord(METHOD, budget, len(history), int(seed), round(wall_s, 3), code_commit(), interrupted)
+    record = SearchRecord(METHOD, budget, len(history), int(seed), round(wall_s, 3), code_commit(), interrupted,
+                          start_names)
     weather_seed = FIXED_WEATHER_SEED if weather == "generated" else None  # the one WGEN weather searched on
     schedule = Schedule(spec.name, label, events, weather, weather_seed, Outcome.from_totals(totals), record)
     if interrupted:
@@ -319,6 +332,9 @@ def add_optimise_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed (default %(default)s)")
     p.add_argument("--out", default=None, help="the schedule's JSON file, or a folder to hold schedule.json "
                                                "(default runs/schedules/<site>__<reward>__<seed>.json)")
+    p.add_argument("--start", action="append", default=[], metavar="SCHEDULE",
+                   help="a schedule (schedule:SITE/REWARD, a .json file or folder) to evaluate first, e.g. the "
+                        "site's schedules for other rewards; repeat for more")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -359,9 +375,11 @@ def optimise_command(args) -> int:
         raise ConfigError(str(err)) from None
     if args.budget < 1:
         raise ConfigError(f"--budget must be a positive number of evaluations, got {args.budget}")
+    for spec in args.start:  # a bad one is refused before the search
+        load_schedule(spec)
     path = _out_path(args.out, args.site, args.reward, args.seed)
     result = optimise(args.site, args.reward, args.budget, args.seed, args.weather,
-                      progress=None if args.quiet else print)
+                      progress=None if args.quiet else print, start=args.start)
     tmp = path.with_name(f".{path.name}.tmp")
     result.schedule.to_json(tmp)
     os.replace(tmp, path)  # a reader never sees half a file

@@ -151,12 +151,15 @@ def test_ctrl_c_ends_the_search_with_the_best_so_far():
 
 @needs_data
 def test_lmag_optimise_writes_a_schedule_that_evaluate_plays(tmp_path, capsys):
+    shipped = load_schedule("schedule:zaragoza-1995/RF1")
     assert main(["optimise", "--site", "zaragoza-1995", "--budget", "3", "--out", f"{tmp_path}/found/",
-                 "--quiet"]) == 0
+                 "--start", "schedule:zaragoza-1995/RF1", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "| zaragoza-1995 | RF1 |" in out and "wrote " in out
     schedule = load_schedule(tmp_path / "found")  # a folder holding schedule.json
     assert schedule.search.budget == 3 and schedule.weather == "fixed" and schedule.weather_seed is None
+    assert schedule.search.start == ("schedule:zaragoza-1995/RF1",)  # evaluated first: never worse than it
+    assert schedule.outcome.season_return >= shipped.outcome.season_return
     policy = load_policy(tmp_path / "found" / "schedule.json")
     assert isinstance(policy, SchedulePolicy) and policy.schedule == schedule
     assert main(["evaluate", "--policy", str(tmp_path / "found"), "--reward", "RF1"]) == 0  # on its own site
@@ -171,6 +174,7 @@ def test_lmag_optimise_writes_a_schedule_that_evaluate_plays(tmp_path, capsys):
     (["optimise", "--site", "zaragoza-1995", "--weather", "generated"], "offers weather fixed, not 'generated'"),
     (["optimise", "--weather", "historical"], "runs on one season's weather: use weather 'fixed'"),
     (["evaluate", "--policy", "schedule:mars/RF1"], "no shipped schedule 'schedule:mars/RF1'"),
+    (["optimise", "--start", "schedule:mars/RF1"], "no shipped schedule 'schedule:mars/RF1'"),
 ])
 def test_bad_optimise_arguments_exit_2(args, message, capsys):
     with pytest.raises(SystemExit) as exit_info:
@@ -190,6 +194,7 @@ def test_optimise_refuses_to_overwrite(tmp_path, capsys):
 def test_shipped_schedules_load_by_name_and_reproduce_their_return():
     names = shipped_schedules()
     assert {"schedule:florida-1982/RF1", "schedule:zaragoza-1995/RF1"} <= set(names)
+    returns = {}  # site -> reward -> the returns of its schedule under every preset
     for name in names:
         policy = load_policy(name)
         schedule = policy.schedule
@@ -198,6 +203,11 @@ def test_shipped_schedules_load_by_name_and_reproduce_their_return():
         totals = evaluate_schedule(schedule, schedule.site, schedule.reward, schedule.weather)
         assert totals.returns["return"] == pytest.approx(schedule.outcome.season_return, rel=1e-6), name
         assert (totals.n_kg_ha, totals.irrigation_mm) == (schedule.outcome.n_kg_ha, schedule.outcome.irrigation_mm)
+        returns.setdefault(schedule.site, {})[schedule.reward] = totals.returns
+    for site, by_reward in returns.items():  # a reference no sibling beats under its own reward
+        for reward, own in by_reward.items():
+            best_other = max(other[reward] for other in by_reward.values())
+            assert own[reward] >= best_other - 1e-9, f"schedule:{site}/{reward} is beaten by a sibling"
     # and played day by day in the env, by name, as `lmag evaluate --policy schedule:...` does
     best = load_schedule("schedule:florida-1982/RF1")
     result = evaluate("schedule:florida-1982/RF1", site="florida-1982", reward="RF1")
