@@ -14,8 +14,9 @@ The library does the work (``lmag_core.results``: ``evaluate_policy_table``, ``w
 shipping a policy or a schedule: it evaluates everything afresh and replaces both files whole, so the same
 policies give the same CSV (the Markdown's date, commit and wall time change).
 
-Takes ~2 minutes on a 2-core CPU (2026-12: florida-1982 ~100 s, most of it the LM agent's ~60 s season;
-zaragoza-1995 ~20 s; each further shipped MLP adds ~6 s, an LM agent ~60 s)::
+Takes ~30 s on a 2-core CPU with trainings running beside it (2026-12: florida-1982's 10 policies 17 s,
+zaragoza-1995's 7 policies 8 s; a schedule or baseline season is ~1-2 s, a shipped agent's ~5-10 s, its
+first load of torch and MiniLM a few more)::
 
     python benchmarks/paper_tables.py
     python benchmarks/paper_tables.py --sites florida-1982
@@ -29,8 +30,15 @@ import shlex
 import sys
 import time
 
-from lmag_core.cell import checkout_commit
-from lmag_core.results import PAPER_TABLE, TABLES, evaluate_policy_table, table_summary, write_policy_table
+from lmag_core.results import (
+    PAPER_TABLE,
+    TABLES,
+    evaluate_policy_table,
+    policy_tables,
+    table_summary,
+    write_policy_table,
+)
+from lmag_core.shipping import checkout_commit
 
 SEED = 0  # the seasons' seed (the fixed weather does not draw on it; recorded so a rerun is the same)
 
@@ -39,8 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sites", nargs="+", default=list(PAPER_TABLE), help="case studies (default: both)")
     args = parser.parse_args(argv)
-    checkout = checkout_commit()
-    commit = (checkout["commit"] or "unknown")[:7] + (" (with uncommitted changes)" if checkout["dirty"] else "")
+    commit = checkout_commit() or "unknown (not a git checkout)"  # git rev-parse --short HEAD
     command = "python benchmarks/paper_tables.py" + "".join(f" {shlex.quote(a)}" for a in (argv or sys.argv[1:]))
     for site in args.sites:
         start = time.perf_counter()
@@ -51,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
                  "training and search seeds per policy below"}
         csv, md = write_policy_table(site, table, about, TABLES)
         print(f"{site} ({len(table)} policies, {wall_s:.0f} s): {csv}, {md}")
-        for line in table_summary(table):
+        for line in table_summary(policy_tables(site, folder=TABLES)):  # what was written, read back
             print(f"  {line}")
     return 0
 

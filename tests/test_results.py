@@ -14,18 +14,31 @@ from lmag_core.grid import load_grid
 from lmag_core.results import (
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
+    KINDS,
     LIVE_SOURCE,
+    NOT_TRAINED,
     PAPER_COLUMNS,
     PAPER_SOURCE,
+    PAPER_TABLE,
+    TABLE_COLUMNS,
+    TABLE_SOURCE,
+    TABLES,
     beside_paper,
+    evaluate_policy_table,
     experiment_table,
     learning_curves,
     paper_tables,
+    policy_tables,
     run_curve,
     run_curves,
+    table_baselines,
+    table_policies,
+    table_summary,
+    write_policy_table,
 )
 from lmag_core.rewards import PRESETS
-from lmag_core.season import score_policies
+from lmag_core.schedule import shipped_schedules
+from lmag_core.season import score_policies, shipped_policies
 from lmag_core.training import train
 
 
@@ -109,3 +122,95 @@ def test_the_learning_curves_figure_overlays_class_runs_on_the_full_curves(short
     low = min(trace.y.min() for trace in fig.data)
     assert low >= fig.layout.yaxis.range[0]
     assert learning_curves_figure(curves, references).layout.title.text == "Greedy return while training"
+
+
+# -- results/tables: the paper's Tables 2 and 3 from our policies (benchmarks/paper_tables.py) -------------
+NUMBERS = list(TABLE_COLUMNS[3:])
+STALE = "results/tables is stale: run python benchmarks/paper_tables.py and commit results/tables"
+
+
+@pytest.mark.parametrize("site", list(PAPER_TABLE))
+def test_the_committed_policy_table_holds_every_policy_of_its_site(site):
+    table = policy_tables(site)
+    assert tuple(table.columns) == TABLE_COLUMNS
+    # the rows a fresh run writes, in its order: a policy shipped since the table was written fails here
+    assert list(table["policy"]) == [p.name for p in table_policies(site)], STALE
+    baselines = table_baselines(site)
+    head = table.iloc[:len(baselines)]
+    assert list(head["policy"]) == baselines and set(head["kind"]) == {"baseline"} and set(head["trained_on"]) == {""}
+    assert set(table["kind"]) <= set(KINDS)
+    schedules = table[table["kind"] == "schedule-search"]
+    assert list(schedules["policy"]) == [n for n in shipped_schedules() if n.startswith(f"schedule:{site}/")]
+    assert list(schedules["trained_on"]) == list(PRESETS)
+    trained = table[table["kind"].isin(["mlp", "lm"])]
+    assert sorted(trained["policy"]) == shipped_policies(site)
+    assert [name.split("/")[1] for name in trained["policy"]] == list(trained["trained_on"])
+    assert np.isfinite(table[NUMBERS].to_numpy(dtype=float)).all()
+    markdown = (TABLES / f"{site}.md").read_text()
+    assert all(f"| {name} |" in markdown for name in table["policy"]), STALE
+    assert all(f"- {key}: " in markdown for key in ("command", "commit", "date", "wall time", "seeds"))
+
+
+def test_gym_dssat_expert_is_a_row_only_where_its_dates_were_made():
+    # the expert replays UFGA8201's treatment dates: the Florida 1982 experiment's, not Zaragoza's
+    assert table_baselines("florida-1982") == ["florida-guideline", "gym-dssat-expert", "null"]
+    assert table_baselines("zaragoza-1995") == ["zaragoza-survey", "null"]
+
+
+@needs_data
+@pytest.mark.parametrize("site", list(PAPER_TABLE))
+def test_a_fresh_season_reproduces_the_committed_rows(site):
+    """The empirical baseline and the RF1 schedule (a few seconds): a DSSAT or set-up change makes them stale."""
+    cheap = [table_baselines(site)[0], f"schedule:{site}/RF1"]
+    fresh = evaluate_policy_table(site, only=cheap).set_index("policy")
+    committed = policy_tables(site).set_index("policy").loc[cheap]
+    assert list(fresh.index) == cheap and fresh[["kind", "trained_on"]].equals(committed[["kind", "trained_on"]])
+    # the committed file is rounded to 3 decimals
+    np.testing.assert_allclose(fresh[NUMBERS].to_numpy(dtype=float), committed[NUMBERS].to_numpy(dtype=float),
+                               rtol=0, atol=1e-3, err_msg=STALE)
+
+
+def test_writing_a_policy_table_again_gives_the_same_file(tmp_path):
+    table = policy_tables("florida-1982")
+    about = {"command": "`python benchmarks/paper_tables.py`", "commit": "abc1234", "date": "2026-12-15"}
+    csv, md = write_policy_table("florida-1982", table, about, tmp_path)
+    first = csv.read_text()
+    assert write_policy_table("florida-1982", policy_tables("florida-1982", folder=tmp_path), about, tmp_path)[0] == csv
+    assert csv.read_text() == first and policy_tables("florida-1982", folder=tmp_path).equals(table)
+    text = md.read_text()
+    assert "- commit: abc1234" in text and "## How each policy was made" in text
+    with pytest.raises(FileNotFoundError, match="benchmarks/paper_tables.py"):
+        policy_tables("zaragoza-1995", folder=tmp_path)
+
+
+def test_beside_paper_marks_the_papers_cells_we_have_no_policy_for():
+    table = policy_tables("florida-1982")
+    no_lm = table[table["kind"] != "lm"]  # so every preset has at least its LM cell missing
+    side = beside_paper("florida-1982", no_lm, source=TABLE_SOURCE, mark_missing=True)
+    missing = side[side["policy"] == NOT_TRAINED]
+    have = set(zip(no_lm["trained_on"], no_lm["kind"], strict=True))
+    expected = {(r, a) for r in PRESETS for a in ("mlp", "lm")} - have
+    assert {("RF1", "lm"), ("RF5", "lm")} <= expected
+    assert sorted(zip(missing["reward_trained"], missing["agent"], strict=True)) == sorted(expected)
+    assert set(missing["source"]) == {TABLE_SOURCE} and missing[list(PRESETS)].isna().all().all()
+    assert len(side) == len(paper_tables("florida-1982")) + len(no_lm) + len(expected)
+    assert list(side["reward_trained"]) == sorted(side["reward_trained"], key=["", *PRESETS].index)
+    rf1 = side[side["reward_trained"] == "RF1"]  # the paper's two rows, then ours: MLP, LM, schedule-search
+    assert list(rf1["source"][:2]) == [PAPER_SOURCE] * 2
+    assert list(rf1["agent"][2:]) == ["mlp", "lm", "schedule-search"]
+    assert NOT_TRAINED not in set(beside_paper("florida-1982", no_lm)["policy"])
+
+
+def test_the_summary_says_per_preset_what_beats_the_baseline():
+    table = policy_tables("florida-1982").reset_index(drop=True)
+    baseline = table.iloc[0]
+    rf1 = table.index[table["policy"] == "schedule:florida-1982/RF1"][0]
+    rf2 = table.index[table["policy"] == "schedule:florida-1982/RF2"][0]
+    table.loc[rf1, "RF1"], table.loc[rf2, "RF2"] = baseline["RF1"] + 1.0, baseline["RF2"] - 1.0
+    lines = table_summary(table[table["kind"] != "lm"])
+    assert len(lines) == len(PRESETS) + 1
+    assert lines[0].startswith(f"RF1: {baseline['policy']} {baseline['RF1']:.1f}; ")
+    assert f"schedule:florida-1982/RF1 {baseline['RF1'] + 1:.1f} (beats)" in lines[0]
+    assert f"schedule:florida-1982/RF2 {baseline['RF2'] - 1:.1f} (does not beat)" in lines[1]
+    assert all("lm not trained yet" in line for line in lines)
+    assert lines[-1].startswith("RF1 return, trained for RF1: lm not trained yet, mlp ")
