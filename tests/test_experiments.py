@@ -132,7 +132,8 @@ def test_unknown_grid_is_a_one_line_usage_error_listing_the_grids(capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown grid 'no-such-grid'" in err
-    assert "ablations, paper_tables, tiny" in err
+    names = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
+    assert {"ablations", "paper_tables", "tiny"} <= set(names) and ", ".join(names) in err  # every grid, sorted
     with pytest.raises(ConfigError, match="no grid file"):
         load_grid("somewhere/else.toml")
 
