@@ -29,6 +29,7 @@ import logging
 import os
 import sys
 import warnings
+from contextlib import nullcontext
 from pathlib import Path
 
 from lmag_core.errors import LmagError
@@ -300,6 +301,7 @@ def _evaluate(args) -> int:
     from lmag_core.catalog import load_policy
     from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
     from lmag_core.schedule import is_schedule_spec, load_schedule
+    from lmag_core.shipping import one_torch_thread
     from lmag_core.training import read_config
 
     _check_out(args.out)
@@ -321,17 +323,17 @@ def _evaluate(args) -> int:
     if args.reward:
         _check_reward(args.reward)
     policy = load_policy(args.policy, args.checkpoint)
-    if "torch" in sys.modules:  # an agent acts on one state a day: threads only contend with DSSAT's processes
-        sys.modules["torch"].set_num_threads(1)
     name = args.policy if args.policy in BASELINES or ship_name else policy.name if scheduled else Path(args.policy).name
-    if args.noise:
-        table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
-                            seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
-                            max_episode_steps=args.max_episode_steps, mode=mode)
-        _write(table, args, to_markdown(table))
-        return 0
-    result = evaluate(policy, site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
-                      reward=args.reward, mode=mode, max_episode_steps=args.max_episode_steps, name=name)
+    # an agent acts on one thread, as its shipped results row was measured (torch is loaded only for agents)
+    with one_torch_thread() if "torch" in sys.modules else nullcontext():
+        if args.noise:
+            table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
+                                seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
+                                max_episode_steps=args.max_episode_steps, mode=mode)
+            _write(table, args, to_markdown(table))
+            return 0
+        result = evaluate(policy, site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
+                          reward=args.reward, mode=mode, max_episode_steps=args.max_episode_steps, name=name)
     _write(result.summary, args, result.to_markdown(), frame=result.episodes)
     return 0
 
