@@ -31,6 +31,7 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.baselines import make_baseline
 from lmag_core.dssat.sites import get_site
 from lmag_core.evaluation import evaluate
+from lmag_core.results import run_curve
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,14 +109,11 @@ def main() -> None:
                     start = time.time()
                     run_cell(agent, site, seed, budget * args.budget_scale, target)
                     print(f"{site} {agent} seed {seed}: {time.time() - start:.0f} s this sitting", flush=True)
-                evaluations = runs.read_log(run_dir, runs.EVAL_LOG)
-                if not evaluations:
-                    continue
-                curve = pd.DataFrame(evaluations)
-                curve = curve.assign(agent=agent, site=site, seed=seed, minutes=curve["elapsed_s"] / 60,
-                                     seasons=curve["episodes_done"])
-                curves.append(curve[["agent", "site", "seed", "seasons", "minutes", "return", "n_kg_ha",
-                                     "irrigation_mm", "yield_kg_ha"]])
+                curve = run_curve(run_dir) if runs.is_run_folder(run_dir) else None
+                if curve is None or curve.empty or (curve["curve"] != "greedy").any():
+                    continue  # not started, or no greedy evaluation yet
+                curve = curve.drop(columns="curve")
+                curves.append(curve)
                 beat = first(curve, references[site]["baseline"])
                 near = first(curve, target)
                 rows.append({"agent": agent, "site": site, "seed": seed, "baseline": references[site]["baseline"],

@@ -299,9 +299,8 @@ def _evaluate(args) -> int:
     from lmag_core import runs, shipped
     from lmag_core.baselines import BASELINES
     from lmag_core.catalog import load_policy
-    from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, to_markdown
+    from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, one_torch_thread, to_markdown
     from lmag_core.schedule import is_schedule_spec, load_schedule
-    from lmag_core.shipping import one_torch_thread
     from lmag_core.training import read_config
 
     _check_out(args.out)

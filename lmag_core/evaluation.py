@@ -24,7 +24,8 @@ changes nothing for agents that read only that state (it does for a policy that 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +47,24 @@ METRIC_LABELS = {
 }
 LOWER_IS_BETTER = ("n_kg_ha", "irrigation_mm", "leaching_kg_ha")  # inputs and losses; for the rest, higher
 DISTRIBUTIONS = ("uniform", "gaussian")
+
+# torch sums in another order when its thread count changes: agents act on one thread wherever a result must
+# reproduce (shipped policies' rows, the tables, lmag evaluate)
+ACTING_THREADS = 1
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Agents act on ``ACTING_THREADS`` torch threads inside; the count before is restored after."""
+    import torch  # here, not at import: evaluating a baseline needs no torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(ACTING_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
 
 # The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.
 TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
@@ -153,11 +172,11 @@ def _fmt(v) -> str:
 
 def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: str = "all",
                   noise: Mapping | None = None, distribution: str = "uniform", max_episode_steps: int | None = None,
-                  noise_seed: int | None = None) -> gym.Env:
+                  noise_seed: int | None = None, years: list[int] | None = None) -> gym.Env:
     """The environment a policy is evaluated in (dict actions: a Decision's amounts; optional observation noise)."""
     from lmag_core.env import DSSATMaizeEnv
 
-    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format="dict")
+    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format="dict", years=years)
     if max_episode_steps is not None:
         env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
     if noise:
@@ -189,15 +208,17 @@ def check_soil_layers(policy, site: str, n_layers: int) -> None:
 
 def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
              reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
-             max_episode_steps: int | None = None, name: str | None = None) -> EvaluationResult:
+             max_episode_steps: int | None = None, name: str | None = None,
+             years: list[int] | None = None) -> EvaluationResult:
     """Run ``episodes`` seasons (seeds ``seed``, ``seed + 1``, ...) and summarise them.
 
     ``policy`` is a Policy or what ``load_policy`` accepts. ``reward`` (a preset name, weights or
-    'w1,w2,w3,w4') adds a ``return`` column under that reward.
+    'w1,w2,w3,w4') adds a ``return`` column under that reward. ``years``: with ``weather="historical"``,
+    the years a season's weather is drawn from (``[1990]``: that year's weather).
     """
     policy = load_policy(policy)
     weights = as_weights(reward) if reward is not None else None
-    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed)
+    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed, years=years)
     try:
         check_soil_layers(policy, site, env.unwrapped.n_layers)
         rows = [{"episode": i, **play_season(policy, env, seed + i, weights)} for i in range(episodes)]

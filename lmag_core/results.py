@@ -36,6 +36,7 @@ LEARNING_CURVES = RESULTS / "learning_curves"
 PAPER = RESULTS / "paper"
 EXPERIMENTS = RESULTS / "experiments"  # lmag_core.experiments writes here (its RESULTS)
 CURVE_COLUMNS = ("agent", "site", "seed", "seasons", "minutes", "return")
+CURVE_TOTALS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha")  # also in a run's curve when its log has them
 REFERENCE_COLUMNS = ("site", "reward", "baseline", "baseline_return", "best_schedule_return")
 # results/paper/tables_2_3.csv: one row per policy the paper reports, scored under every preset
 PAPER_COLUMNS = ("site", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS)
@@ -73,7 +74,8 @@ def run_curve(run_dir: str | Path) -> pd.DataFrame:
     ``curve`` is ``"greedy"`` for the run's greedy evaluations (``evaluations.jsonl``, as in ``curves.csv``) or,
     for a run too short to have any, ``"training"``: the return of each training season (``episodes.jsonl``,
     ε-greedy, so not comparable point for point with a greedy curve). ``minutes`` is training wall time,
-    ``seasons`` the seasons trained so far. Empty (with the columns) when the run has logged nothing yet.
+    ``seasons`` the seasons trained so far; :data:`CURVE_TOTALS` follow ``return`` where the log has them.
+    Empty (with the columns) when the run has logged nothing yet.
     """
     run_dir = Path(run_dir)
     config = json.loads((run_dir / runs.CONFIG_FILE).read_text())
@@ -87,6 +89,7 @@ def run_curve(run_dir: str | Path) -> pd.DataFrame:
     if curve == "training":
         # episode i is the (i+1)-th finished season; the training log's return is under the training reward
         frame = frame.sort_values("episode").assign(episodes_done=lambda f: f["episode"] + 1)
+    columns[-1:-1] = [c for c in CURVE_TOTALS if c in frame]  # the season's inputs and yield, where logged
     return frame.assign(agent=config["agent"], site=config["site"], seed=config["seed"],
                         seasons=frame[seasons], minutes=frame["elapsed_s"] / 60, curve=curve)[columns]
 
@@ -240,13 +243,15 @@ def evaluate_policy_table(site: str, seed: int = 0, only: Sequence[str] | None =
     """One greedy season on ``site``'s default (fixed) weather of each :func:`table_policies` row (``only``:
     those names), in :data:`TABLE_COLUMNS`. ~20 s for florida-1982's ten policies on a 2-core CPU.
 
-    Agents act on one torch thread, as their manifest rows were measured (``shipping.one_torch_thread``):
+    Agents act on one torch thread, as their manifest rows were measured (``evaluation.one_torch_thread``):
     an agent acts on one state a day, and more threads only contend with DSSAT's processes.
     """
     from contextlib import nullcontext
 
-    from .evaluation import evaluate
-    from .shipping import one_torch_thread  # imports torch when entered: only for an agent
+    from .evaluation import (
+        evaluate,
+        one_torch_thread,  # imports torch when entered: only for an agent
+    )
 
     rows = []
     for row in table_policies(site):

@@ -31,8 +31,6 @@ import re
 import shutil
 import subprocess
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +40,6 @@ from .errors import ShippingError
 RESULT_FIELDS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "return",
                  "RF1", "RF2", "RF3", "RF4", "RF5", "steps")
 EVAL_SEED = 0
-EVAL_THREADS = 1  # torch's threads sum in another order when their number changes: one thread reproduces
 CHECKPOINT_SEASONS = re.compile(r"-ep(\d+)$")  # training names checkpoint folders <which>-ep<episodes done>
 
 
@@ -56,18 +53,6 @@ class Source:
     checkpoint: str | None
     run_id: str | None
     seasons_trained: int | None
-
-
-@contextmanager
-def one_torch_thread() -> Iterator[None]:
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(EVAL_THREADS)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 # -- 1. the source ---------------------------------------------------------------------------------------
@@ -210,15 +195,16 @@ def check_budget(registry: Path, name: str, manifest: dict, new_bytes: int, budg
 def evaluation_settings(config) -> dict:
     """Where the results row is measured: the run's site on its default weather, reward and control mode."""
     from .dssat.sites import get_site
+    from .evaluation import ACTING_THREADS
 
     return {"site": config.site, "weather": get_site(config.site).default_weather, "mode": config.env_mode,
             "reward": config.reward, "seed": EVAL_SEED, "episodes": 1,
-            "max_episode_steps": config.max_episode_steps, "torch_threads": EVAL_THREADS}
+            "max_episode_steps": config.max_episode_steps, "torch_threads": ACTING_THREADS}
 
 
 def season_row(policy, evaluation: dict) -> dict:
     """The greedy season ``evaluation`` describes: N, irrigation, yield, leaching, return (and RF1-RF5)."""
-    from .evaluation import evaluate
+    from .evaluation import evaluate, one_torch_thread
 
     settings = {k: v for k, v in evaluation.items() if k != "torch_threads"}
     with one_torch_thread():

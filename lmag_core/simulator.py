@@ -139,7 +139,12 @@ class SeasonSimulator:
         if end is not None:
             controls = dataclasses.replace(controls, end=end)
         filex = write_filex(self.setup.experiment, self.setup.treatment, management, controls)
-        return self.runner.run(filex, controls.start, end, reuse=reuse)
+        season = self.runner.run(filex, controls.start, end, reuse=reuse)
+        if end is not None and season.crop_failed:
+            # DSSAT keeps a dead crop in the field until a forced harvest date; the season (as a run to
+            # maturity has it) ended the day the crop failed: only that run says which day
+            return self.run(management, None, reuse)
+        return season
 
     @property
     def runs(self) -> int:
@@ -193,6 +198,13 @@ class SeasonSimulator:
             reuse = (self.season, day)
             self.season = self.run(self.management, self._lookahead_end(day, n > 0 or w > 0), reuse)
             self._season_events = events
+        if day >= self.season.n_days:
+            # the crop failed on the day observed last (the previous run's forced harvest day, where DSSAT
+            # did not say so yet): that day is the season's last, and nothing is applied after it
+            self.management.fertilizer.pop(date, None)
+            self.management.irrigation.pop(date, None)
+            self.day = self.season.n_days - 1
+            return 0.0, 0.0
         if n > 0 or w > 0:
             self._last_event_day = day
         self.day = day

@@ -19,6 +19,33 @@ from lmag_core.variables import ALL_VARIABLES, flat_names, flatten
 PRINTED = 1e-6  # values come from the same printed digits: equal to DSSAT's printed precision
 
 
+@needs_data
+@pytest.mark.parametrize("lookahead", ["adaptive", "next-day"])
+def test_a_crop_that_fails_under_management_ends_the_season_that_day_as_a_run_to_maturity_does(lookahead):
+    """Irrigated daily, the weather-seed-55431 crop fails as it does unmanaged (a frost, day 26).
+
+    The irrigation makes the environment simulate ahead to forced harvest dates, and DSSAT keeps a dead crop
+    in the field until such a date (LAI 0, weights frozen, stage unchanged): the season must still end on
+    the day the crop failed, equal to one DSSAT run of the whole schedule to maturity, and not run on.
+    """
+    from lmag_core.errors import SeasonNotMaturedWarning
+    from lmag_core.simulator import WeatherSetting
+
+    env = DSSATMaizeEnv(site="florida-1982", weather="generated", lookahead=lookahead)
+    env.reset(seed=0)
+    env.simulator.reset(WeatherSetting("generated", None, 55431))  # the seed's draw, without 26 resets
+    observations = [env.simulator.observation()]
+    terminated = False
+    with pytest.warns(SeasonNotMaturedWarning, match="Crop failure"):
+        while not terminated:
+            obs, _, terminated, _, info = env.step(5)  # 6 mm of water every day, no N
+            observations.append(obs)
+    assert info["matured"] is False and len(observations) < 40
+    assert info["dssat_runs"] > 10  # the irrigation made it simulate ahead, not read the unmanaged season
+    assert_same_season(observations, single_run(env, env.management))
+    env.close()
+
+
 def run_season(env, policy=None, actions=None, seed=0):
     """Step a whole season; returns observations per day and the applied amounts."""
     obs, info = env.reset(seed=seed)

@@ -21,6 +21,7 @@ from ..variables import VARIABLES, Conversion, Variable
 SEASON_FILE = "PlantGro.OUT"  # a row per day from planting: the season's length and its planted days
 STAGES_FILE = "OVERVIEW.OUT"  # the growth-stage events (maturity, and Conversion.STAGE variables)
 MATURITY = 10  # RSTG code of physiological maturity in OVERVIEW.OUT
+CROP_FAILURE = re.compile(r"crop failure", re.IGNORECASE)  # DSSAT's line in the stage table when the crop dies
 _MONTHS = {m: i + 1 for i, m in enumerate("JAN FEB MAR APR MAY JUN JUL AUG SEP OCT NOV DEC".split())}
 _STAGE_LINE = re.compile(r"^\s*(\d{1,2}) ([A-Z]{3})\s+(-?\d+) (.{10})\s.*\s(\d+)\s*$")
 
@@ -54,7 +55,14 @@ def read_daily(path: Path, after_das: int = 0) -> tuple[list[str], np.ndarray]:
 
 def read_stages(path: Path, start: dt.date) -> list[tuple[dt.date, int]]:
     """(date, RSTG code) of each growth-stage event in OVERVIEW.OUT, in order (10 = maturity)."""
+    return _stage_table(path, start)[0]
+
+
+def _stage_table(path: Path, start: dt.date) -> tuple[list[tuple[dt.date, int]], bool]:
+    """OVERVIEW.OUT's growth-stage events and whether the table says the crop failed (an undated line,
+    e.g. "Crop failure growth program terminated", between the last stage reached and the harvest)."""
     events: list[tuple[dt.date, int]] = []
+    failed = False
     if not path.exists():
         raise DSSATRunError(f"DSSAT did not write {path.name}")
     in_table = False
@@ -72,7 +80,9 @@ def read_stages(path: Path, start: dt.date) -> list[tuple[dt.date, int]]:
                 events.append((date, stage))
             elif events and not line.strip():
                 break
-    return events
+            elif CROP_FAILURE.search(line):
+                failed = True
+    return events, failed
 
 
 @dataclass
@@ -85,6 +95,9 @@ class SimulatedSeason:
     forced_end: dt.date | None = None  # the run was told to stop (harvest) on this date
     raw: dict[str, np.ndarray] | None = None  # columns read, by file, and "planted", a row per DAS (reuse)
     stop_reason: str | None = None  # DSSAT's own words on a season that stopped early, once asked
+    # the crop died (OVERVIEW.OUT says "Crop failure"): a run to maturity stops that day, but a run with a
+    # forced harvest date keeps the dead crop in the field until then (LAI 0, weights frozen)
+    crop_failed: bool = False
     explain: Callable[[], str] | None = field(default=None, repr=False, compare=False)  # the runner's, for those
 
     @property
@@ -169,9 +182,12 @@ def parse_season(
         previous, days = reuse
         keep = max(0, min(days, previous.reusable_days)) if previous.raw is not None else 0
     pg_cols, pg = read_daily(folder / SEASON_FILE, after_das=keep)
-    if len(pg) == 0 and keep == 0:
+    if len(pg) == 0 and keep:  # no day after the copied ones: read them all, to know where the season ended
+        keep = 0
+        pg_cols, pg = read_daily(folder / SEASON_FILE)
+    if len(pg) == 0:
         raise DSSATRunError(f"{SEASON_FILE} is empty: the crop was never planted")
-    n_days = int(pg[-1, pg_cols.index("DAS")]) if len(pg) else keep
+    n_days = int(pg[-1, pg_cols.index("DAS")])
     raw: dict[str, np.ndarray] = {}  # by file: its columns the schema reads, one row per DAS
     index: dict[str, list[int]] = {}  # by variable: its columns in raw[its file]
     planted = np.zeros(n_days, dtype=bool)
@@ -189,7 +205,7 @@ def parse_season(
     raw["planted"] = planted
 
     stage = np.full(n_days, 7.0)  # pre-sowing until the first event says otherwise
-    events = read_stages(folder / STAGES_FILE, start)
+    events, crop_failed = _stage_table(folder / STAGES_FILE, start)
     for date, code in events:
         i = (date - start).days
         if 0 <= i < n_days:
@@ -208,4 +224,4 @@ def parse_season(
         # A harvest date forced after maturity keeps the crop in the field: the season ends at maturity.
         cut = maturity[0] + 1
         values = {k: v[:cut] for k, v in values.items()}
-    return SimulatedSeason(start, values, matured, forced_end, raw)
+    return SimulatedSeason(start, values, matured, forced_end, raw, crop_failed=crop_failed)

@@ -1,0 +1,171 @@
+"""Generalisation (issue 12, item 4): do closed-loop agents beat a fixed schedule when the weather is new?
+
+Trains the Florida RF1 agents of ``TRAINED`` on DSSAT's generated weather (WGEN: a new season from the UFGA
+climate file every episode), then evaluates greedily, next to agents trained on 1982 alone (the shipped
+policies), the site's guideline and the schedule found for 1982 applied unchanged:
+
+- ``historical``: every UFGA year with a full weather file (``Site.historical_years``: 29 years, 1958-2022).
+  None was seen by the generated-weather agents; 1982 is the training season of the others and of the
+  schedule, so the summary's ``held-out years`` leave it out;
+- ``generated``: 20 WGEN seasons from environment seeds 20000-20019 (training draws its seasons from other
+  environment seeds; the greedy evaluations that pick the best checkpoint use seeds 10000-10002).
+
+Training resumes (runs under ``runs/generalisation/``) and stops at ``--seasons``. Writes
+``results/generalisation/seasons.csv`` (one row per policy and season), ``summary.csv`` and ``summary.md``
+(mean ± std per weather set) and prints the summary.
+
+    python benchmarks/generalisation.py                      # train (or resume), then evaluate
+    python benchmarks/generalisation.py --no-train           # evaluate the runs there are
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from lmag_core import runs
+from lmag_core.agents.dqn import DQNConfig
+from lmag_core.dssat.sites import get_site
+from lmag_core.evaluation import evaluate, one_torch_thread, to_markdown
+from lmag_core.training import train
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "runs" / "generalisation"
+RESULTS = ROOT / "results" / "generalisation"
+SITE, REWARD, TRAINING_YEAR = "florida-1982", "RF1", 1982
+GENERATED_SEEDS = range(20000, 20020)
+# label -> (agent, seed): agents trained on generated weather with the lab recipe
+TRAINED = {"mlp (generated weather)": ("mlp", 0)}
+# label -> policy name: what was fitted to 1982 alone, and the guideline
+REFERENCES = {
+    "mlp (1982 only)": "florida-1982/RF1/mlp",
+    "lm (1982 only)": "florida-1982/RF1/lm",
+    "1982 schedule": "schedule:florida-1982/RF1",
+    "guideline": "florida-guideline",
+}
+
+
+def run_dir(agent: str, seed: int) -> Path:
+    return RUNS / f"{SITE}__{agent}__generated__{seed}"
+
+
+def train_cell(agent: str, seed: int, seasons: int) -> Path:
+    """Train (or resume) one agent on generated weather to ``seasons`` seasons."""
+    folder = run_dir(agent, seed)
+    if runs.is_run_folder(folder):
+        train(resume=folder, episodes=seasons, progress=False)
+    else:
+        config = DQNConfig.for_agent(agent, "lab", site=SITE, reward=REWARD, weather="generated", seed=seed,
+                                     n_envs=2, episodes=seasons, checkpoint_every=10, torch_threads=1,
+                                     eval_episodes=3)
+        train(config, folder, progress=False)
+    return folder
+
+
+def seasons_of(policy, label: str) -> pd.DataFrame:
+    """The policy's greedy seasons: each historical year once, then the generated seeds."""
+    frames = []
+    for year in get_site(SITE).historical_years():
+        r = evaluate(policy, site=SITE, weather="historical", years=[year], reward=REWARD).episodes
+        frames.append(r.assign(weather="historical", year=year))
+    r = evaluate(policy, site=SITE, weather="generated", episodes=len(GENERATED_SEEDS), seed=GENERATED_SEEDS[0],
+                 reward=REWARD).episodes
+    frames.append(r.assign(weather="generated", year=np.nan))
+    return pd.concat(frames, ignore_index=True).assign(policy=label)
+
+
+def summarise(seasons: pd.DataFrame) -> pd.DataFrame:
+    """Mean ± std of return, N, W and yield per policy on each weather set."""
+    sets = {
+        "held-out years": seasons[(seasons["weather"] == "historical") & (seasons["year"] != TRAINING_YEAR)],
+        "generated (20)": seasons[seasons["weather"] == "generated"],
+        "1982": seasons[seasons["year"] == TRAINING_YEAR],
+    }
+    rows = []
+    for set_name, frame in sets.items():
+        for policy, group in frame.groupby("policy", sort=False):
+            row = {"weather": set_name, "policy": policy, "seasons": len(group)}
+            for col in ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha"):
+                row[col] = group[col].mean()
+                row[f"{col}_std"] = group[col].std(ddof=0)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def wins(seasons: pd.DataFrame, a: str, b: str) -> str:
+    """In how many held-out seasons (years but 1982, and generated) policy ``a`` beat ``b``."""
+    held = seasons[seasons["year"] != TRAINING_YEAR]
+    pa = held[held["policy"] == a].reset_index(drop=True)
+    pb = held[held["policy"] == b].reset_index(drop=True)
+    return f"{int((pa['return'] > pb['return']).sum())} of {len(pa)}"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seasons", type=int, default=300, help="training seasons per agent (default 300)")
+    p.add_argument("--no-train", action="store_true", help="only evaluate the runs there are")
+    args = p.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    policies = {}
+    for label, (agent, seed) in TRAINED.items():
+        if not args.no_train:
+            train_cell(agent, seed, args.seasons)
+        folder = run_dir(agent, seed)
+        if runs.has_checkpoint(folder, "best"):
+            policies[label] = folder
+    policies.update(REFERENCES)
+    train_s = time.time() - started
+    with one_torch_thread():
+        seasons = pd.concat([seasons_of(policy, label) for label, policy in policies.items()], ignore_index=True)
+    eval_s = time.time() - started - train_s
+    columns = ["policy", "weather", "year", "seed", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
+               "leaching_kg_ha"]
+    seasons[columns].to_csv(RESULTS / "seasons.csv", index=False)
+    summary = summarise(seasons)
+    summary.to_csv(RESULTS / "summary.csv", index=False)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=ROOT).stdout.strip()
+    trained = {label: json.loads((run_dir(a, s) / "best.json").read_text()) if (run_dir(a, s) / "best.json").is_file()
+               else None for label, (a, s) in TRAINED.items()}
+    table = summary.assign(**{c: [f"{m:.1f} ± {s:.1f}" for m, s in zip(summary[c], summary[f"{c}_std"], strict=True)]
+                              for c in ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")})
+    table = table[["weather", "policy", "seasons", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha"]]
+    table.columns = ["weather", "policy", "seasons", "RF1 return ($/ha)", "N (kg/ha)", "irrigation (mm)",
+                     "yield (kg/ha)"]
+    years = [y for y in get_site(SITE).historical_years() if y != TRAINING_YEAR]
+    head = [
+        "# Generalisation: Florida RF1 agents on weather they were not trained on",
+        "",
+        f"Made by `python benchmarks/generalisation.py` at commit {commit}: greedy seasons, "
+        f"{len(seasons)} in all, {eval_s / 60:.1f} min of evaluation ({train_s / 60:.1f} min of training "
+        "in this sitting).",
+        f"Held-out years ({len(years)}): {', '.join(map(str, years))}. Generated: WGEN seasons of environment "
+        f"seeds {GENERATED_SEEDS[0]}-{GENERATED_SEEDS[-1]}.",
+        "Policies: " + "; ".join(f"`{label}` = {policy}" for label, policy in policies.items()) + ".",
+        "Trained on generated weather (lab recipe, best checkpoint by the mean greedy return on 3 validation "
+        f"seasons, env seeds 10000-10002): {trained}.",
+        "",
+        to_markdown(table, index=False),
+        "Held-out seasons (years but 1982, and generated) in which the first policy's return beat the second's:",
+        "",
+    ]
+    labels = list(policies)
+    for a in labels[:3]:
+        for b in ("1982 schedule", "guideline"):
+            if a != b:
+                head.append(f"- {a} vs {b}: {wins(seasons, a, b)}")
+    (RESULTS / "summary.md").write_text("\n".join(head) + "\n")
+    print("\n".join(head))
+
+
+if __name__ == "__main__":
+    main()
