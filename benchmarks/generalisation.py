@@ -32,8 +32,10 @@ import pandas as pd
 
 from lmag_core import runs
 from lmag_core.agents.dqn import DQNConfig
+from lmag_core.catalog import load_policy
 from lmag_core.dssat.sites import get_site
 from lmag_core.evaluation import evaluate, one_torch_thread, to_markdown
+from lmag_core.results import generalisation_summary
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,6 +73,7 @@ def train_cell(agent: str, seed: int, seasons: int) -> Path:
 
 def seasons_of(policy, label: str) -> pd.DataFrame:
     """The policy's greedy seasons: each historical year once, then the generated seeds."""
+    policy = load_policy(policy)  # once: an LM agent's encoder loads in seconds
     frames = []
     for year in get_site(SITE).historical_years():
         r = evaluate(policy, site=SITE, weather="historical", years=[year], reward=REWARD).episodes
@@ -79,24 +82,6 @@ def seasons_of(policy, label: str) -> pd.DataFrame:
                  reward=REWARD).episodes
     frames.append(r.assign(weather="generated", year=np.nan))
     return pd.concat(frames, ignore_index=True).assign(policy=label)
-
-
-def summarise(seasons: pd.DataFrame) -> pd.DataFrame:
-    """Mean ± std of return, N, W and yield per policy on each weather set."""
-    sets = {
-        "held-out years": seasons[(seasons["weather"] == "historical") & (seasons["year"] != TRAINING_YEAR)],
-        "generated (20)": seasons[seasons["weather"] == "generated"],
-        "1982": seasons[seasons["year"] == TRAINING_YEAR],
-    }
-    rows = []
-    for set_name, frame in sets.items():
-        for policy, group in frame.groupby("policy", sort=False):
-            row = {"weather": set_name, "policy": policy, "seasons": len(group)}
-            for col in ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha"):
-                row[col] = group[col].mean()
-                row[f"{col}_std"] = group[col].std(ddof=0)
-            rows.append(row)
-    return pd.DataFrame(rows)
 
 
 def wins(seasons: pd.DataFrame, a: str, b: str) -> str:
@@ -109,7 +94,7 @@ def wins(seasons: pd.DataFrame, a: str, b: str) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seasons", type=int, default=300, help="training seasons per agent (default 300)")
+    p.add_argument("--seasons", type=int, default=150, help="training seasons per agent (default 150)")
     p.add_argument("--no-train", action="store_true", help="only evaluate the runs there are")
     args = p.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -130,7 +115,7 @@ def main() -> None:
     columns = ["policy", "weather", "year", "seed", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
                "leaching_kg_ha"]
     seasons[columns].to_csv(RESULTS / "seasons.csv", index=False)
-    summary = summarise(seasons)
+    summary = generalisation_summary(seasons, TRAINING_YEAR)
     summary.to_csv(RESULTS / "summary.csv", index=False)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=ROOT).stdout.strip()

@@ -35,9 +35,11 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"
 LEARNING_CURVES = RESULTS / "learning_curves"
 PAPER = RESULTS / "paper"
 EXPERIMENTS = RESULTS / "experiments"  # lmag_core.experiments writes here (its RESULTS)
+GENERALISATION = RESULTS / "generalisation"  # benchmarks/generalisation.py writes here
 CURVE_COLUMNS = ("agent", "site", "seed", "seasons", "minutes", "return")
 CURVE_TOTALS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha")  # also in a run's curve when its log has them
 REFERENCE_COLUMNS = ("site", "reward", "baseline", "baseline_return", "best_schedule_return")
+GENERALISATION_METRICS = ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")
 # results/paper/tables_2_3.csv: one row per policy the paper reports, scored under every preset
 PAPER_COLUMNS = ("site", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS)
 # beside_paper: where a row comes from first, then the paper's columns (the paper reports no leaching)
@@ -66,6 +68,39 @@ def learning_curves(site: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame
     if site is not None:
         curves, references = curves[curves["site"] == site], references[references["site"] == site]
     return curves, references
+
+
+def generalisation_summary(seasons: pd.DataFrame, training_year: int = 1982) -> pd.DataFrame:
+    """Mean and std (population) of return, N, W and yield per policy on each weather set of ``seasons``.
+
+    ``seasons``: one row per policy and greedy season (``benchmarks/generalisation.py``'s ``seasons.csv``:
+    policy, weather ``historical`` or ``generated``, year, return, n_kg_ha, ...). The sets: ``held-out
+    years`` (historical years but ``training_year``), ``generated (N)`` and ``training_year`` itself.
+    """
+    generated = seasons[seasons["weather"] == "generated"]
+    n_generated = generated.groupby("policy").size().max() if len(generated) else 0
+    sets = {
+        "held-out years": seasons[(seasons["weather"] == "historical") & (seasons["year"] != training_year)],
+        f"generated ({n_generated})": generated,
+        str(training_year): seasons[(seasons["weather"] == "historical") & (seasons["year"] == training_year)],
+    }
+    rows = []
+    for set_name, frame in sets.items():
+        for policy, group in frame.groupby("policy", sort=False):
+            row = {"weather": set_name, "policy": policy, "seasons": len(group)}
+            for col in GENERALISATION_METRICS:
+                row[col] = float(group[col].mean())
+                row[f"{col}_std"] = float(group[col].std(ddof=0))
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+    """(seasons, summary) of the committed generalisation study, or None when it is not written."""
+    folder = Path(folder)
+    if not (folder / "seasons.csv").is_file():
+        return None
+    return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
 
 
 def run_curve(run_dir: str | Path) -> pd.DataFrame:

@@ -14,6 +14,8 @@ from lmag_core.grid import load_grid
 from lmag_core.results import (
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
+    CURVE_TOTALS,
+    GENERALISATION,
     KINDS,
     LIVE_SOURCE,
     NOT_TRAINED,
@@ -26,6 +28,8 @@ from lmag_core.results import (
     beside_paper,
     evaluate_policy_table,
     experiment_table,
+    generalisation,
+    generalisation_summary,
     learning_curves,
     paper_tables,
     policy_tables,
@@ -100,7 +104,7 @@ def test_run_curve_reads_greedy_evaluations_or_else_the_training_seasons(short_r
     greedy, plain = short_runs
     for run, kind in ((greedy, "greedy"), (plain, "training")):
         curve = run_curve(run)
-        assert tuple(curve.columns) == (*CURVE_COLUMNS, "curve") and len(curve) == 1
+        assert tuple(curve.columns) == (*CURVE_COLUMNS, *CURVE_TOTALS, "curve") and len(curve) == 1
         row = curve.iloc[0]
         assert (row["agent"], row["site"], row["seed"], row["seasons"], row["curve"]) == ("mlp", "florida", 0, 1, kind)
         assert row["minutes"] > 0 and np.isfinite(row["return"])
@@ -214,3 +218,22 @@ def test_the_summary_says_per_preset_what_beats_the_baseline():
     assert f"schedule:florida-1982/RF2 {baseline['RF2'] - 1:.1f} (does not beat)" in lines[1]
     assert all("lm not trained yet" in line for line in lines)
     assert lines[-1].startswith("RF1 return, trained for RF1: lm not trained yet, mlp ")
+
+
+def test_the_generalisation_study_covers_every_held_out_season_and_its_summary_is_its_seasons():
+    """results/generalisation/: each policy plays each UFGA year once and the same 20 generated seeds."""
+    study = generalisation()
+    if study is None:
+        pytest.skip(f"{GENERALISATION} is not written yet (python benchmarks/generalisation.py)")
+    seasons, summary = study
+    policies = list(dict.fromkeys(seasons["policy"]))
+    assert {"guideline", "1982 schedule"} <= set(policies) and any("generated weather" in p for p in policies)
+    for _, group in seasons.groupby("policy"):
+        years = group.loc[group["weather"] == "historical", "year"]
+        assert years.is_unique and 1982 in set(years) and len(years) >= 20
+        generated = group.loc[group["weather"] == "generated", "seed"]
+        assert list(generated) == list(seasons.loc[(seasons["policy"] == policies[0])
+                                                   & (seasons["weather"] == "generated"), "seed"])
+        assert len(generated) == 20
+    again = generalisation_summary(seasons)
+    pd.testing.assert_frame_equal(again.reset_index(drop=True), summary, check_dtype=False, atol=1e-6)
