@@ -7,7 +7,9 @@ reward preset (``lmag_core/schedules``). Writes ``results/tables/<site>.csv`` (o
 ``<site>.md`` (a header saying what made it, how each policy was made, the table, and the table beside the
 paper's rows with the cells we have no policy for yet marked), then prints a short summary: per preset,
 which of our policies trained for it beat the empirical baseline under it, and the LM, MLP and
-schedule-search returns under RF1.
+schedule-search returns under RF1. With florida-1982 it also writes ``results/tables/tables_4_5.md``: the
+paper's Tables 4 and 5 beside ours (``lmag_core.results.ablation_tables``: the ``ablations_mlp`` grid's cells,
+results/experiments/ablations_mlp.csv, and rows of the florida table).
 
 The library does the work (``lmag_core.results``: ``evaluate_policy_table``, ``write_policy_table``;
 ``policy_tables`` reads the files back, as ``notebooks/04_paper_results.ipynb`` does). Run it again after
@@ -36,6 +38,7 @@ from lmag_core.results import (
     evaluate_policy_table,
     policy_tables,
     table_summary,
+    write_ablation_tables,
     write_policy_table,
 )
 from lmag_core.shipping import checkout_commit
@@ -60,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{site} ({len(table)} policies, {wall_s:.0f} s): {csv}, {md}")
         for line in table_summary(policy_tables(site, folder=TABLES)):  # what was written, read back
             print(f"  {line}")
+    if "florida-1982" in args.sites:  # Tables 4 and 5 read the florida table just written
+        md = write_ablation_tables({"command": f"`{command}`", "commit": commit, "date": dt.date.today().isoformat()})
+        print(f"Tables 4 and 5: {md}")
     return 0
 
 

@@ -103,6 +103,57 @@ def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, p
     return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
 
 
+# Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, the ablations_mlp grid's cell
+# (results/experiments/ablations_mlp.csv) or a row of results/tables/florida-1982.csv; then the paper's row
+TABLE4_ROWS = (  # (fertilization, irrigation): who decides each input
+    ("baseline", "baseline", ("policy", "florida-guideline")),
+    ("baseline", "trained", ("cell", "florida-1982__RF1__mlp-irrigation__seed0")),
+    ("trained", "baseline", ("cell", "florida-1982__RF1__mlp-fertilization__seed0")),
+    ("trained", "trained", ("cell", "florida-1982__RF1__mlp__seed0")),
+)
+TABLE5_ROWS = (  # (our agent, the paper's architecture, source)
+    ("MLP 3 x 256", "Three-layer MLP", ("cell", "florida-1982__RF1__mlp__seed0")),
+    ("MLP 5 x 256", "Five-layer MLP", ("cell", "florida-1982__RF1__mlp-5layer__seed0")),
+    ("LM: frozen MiniLM, [CLS] head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
+)
+ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
+
+
+def ablation_tables(experiment: pd.DataFrame | None = None, ours: pd.DataFrame | None = None
+                    ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The paper's Tables 4 and 5 (florida-1982, RF1) with our rows beside its RF1.
+
+    ``experiment``: the ``ablations_mlp`` grid's table (default: results/experiments/ablations_mlp.csv);
+    ``ours``: florida-1982's policy table (default: results/tables/florida-1982.csv). A cell not run yet
+    has empty numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's LM row is
+    the shipped LM policy (its best checkpoint came at ``seasons``; the run trained 355).
+    """
+    experiment = experiment_table("ablations_mlp") if experiment is None else experiment
+    ours = policy_tables("florida-1982") if ours is None else ours
+    cells = experiment.set_index("cell") if experiment is not None else pd.DataFrame()
+    policies = ours.set_index("policy")
+
+    def numbers(source: tuple[str, str]) -> dict:
+        kind, name = source
+        if kind == "cell":
+            if name not in cells.index or cells.loc[name, "state"] != "done":
+                return {}
+            row = cells.loc[name]
+            return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": int(row["seasons"])}
+        row = policies.loc[name]
+        seasons = shipped.entry(name).get("seasons_trained") if shipped.looks_like_name(name) else None
+        return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": seasons}
+
+    paper4 = pd.read_csv(PAPER / "table4_ablation.csv").set_index(["fertilization", "irrigation"])["RF1"]
+    paper5 = pd.read_csv(PAPER / "table5_architectures.csv").set_index("architecture")["RF1"]
+    table4 = pd.DataFrame([{"fertilization": f, "irrigation": w, **numbers(source), "paper_RF1": paper4[(f, w)]}
+                           for f, w, source in TABLE4_ROWS])
+    table5 = pd.DataFrame([{"agent": label, "paper_architecture": arch, **numbers(source),
+                            "paper_RF1": paper5[arch]} for label, arch, source in TABLE5_ROWS])
+    return (table4.reindex(columns=["fertilization", "irrigation", *ABLATION_COLUMNS]),
+            table5.reindex(columns=["agent", "paper_architecture", *ABLATION_COLUMNS]))
+
+
 def run_curve(run_dir: str | Path) -> pd.DataFrame:
     """A run folder's learning curve in :data:`CURVE_COLUMNS` plus ``curve``: what its ``return`` is.
 
@@ -374,3 +425,27 @@ def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str],
              _markdown(paper)]
     runs.write_atomic(md, "\n".join(lines))
     return csv, md
+
+
+def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES) -> Path:
+    """Write ``<folder>/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
+    table4, table5 = ablation_tables()
+    grid = experiment_table("ablations_mlp")
+    made = (f"`lmag experiment run ablations_mlp` (experiments/ablations_mlp.toml), commits "
+            f"{', '.join(sorted({_short(c) for c in grid['commit']}))}" if grid is not None else "not run yet")
+    lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
+             *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {made}", "",
+             "Ours: one greedy season on the fixed 1982 weather of each agent's best checkpoint; `seasons`: the "
+             "seasons it had trained by then (the grid's cells: 150 each, lab recipe, seed 0). The paper's: RF1 "
+             "as reported (results/paper/), on Gym-DSSAT's DSSAT build and after ~3,000 seasons.", "",
+             "## Table 4: who decides N and who decides water",
+             "", "Our trained agent is the MLP (the paper's is its LM agent, which does not learn in lab time "
+             "here: docs/training.md); `baseline` is the florida guideline's N or irrigation "
+             "(the environment's `fertilization` and `irrigation` modes).", "", _markdown(table4),
+             "## Table 5: which Q-network", "",
+             "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
+             "MiniLM, [CLS] head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
+             "the paper's ResNet rows are not reproduced.", "", _markdown(table5)]
+    path = Path(folder) / "tables_4_5.md"
+    runs.write_atomic(path, "\n".join(lines) + "\n")
+    return path

@@ -22,9 +22,11 @@ from lmag_core.results import (
     PAPER_COLUMNS,
     PAPER_SOURCE,
     PAPER_TABLE,
+    TABLE4_ROWS,
     TABLE_COLUMNS,
     TABLE_SOURCE,
     TABLES,
+    ablation_tables,
     beside_paper,
     evaluate_policy_table,
     experiment_table,
@@ -237,3 +239,24 @@ def test_the_generalisation_study_covers_every_held_out_season_and_its_summary_i
         assert len(generated) == 20
     again = generalisation_summary(seasons)
     pd.testing.assert_frame_equal(again.reset_index(drop=True), summary, check_dtype=False, atol=1e-6)
+
+
+def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
+    ours = policy_tables("florida-1982").set_index("policy")
+    done = {"cell": "florida-1982__RF1__mlp-irrigation__seed0", "state": "done", "seasons": 150, "n_kg_ha": 360.0,
+            "irrigation_mm": 120.0, "yield_kg_ha": 11000.0, "RF1": 1234.5}
+    running = {**done, "cell": "florida-1982__RF1__mlp__seed0", "state": "running", "RF1": 999.0}
+    table4, table5 = ablation_tables(experiment=pd.DataFrame([done, running]))
+    rows = table4.set_index(["fertilization", "irrigation"])
+    assert rows.loc[("baseline", "baseline"), "RF1"] == ours.loc["florida-guideline", "RF1"]
+    assert rows.loc[("baseline", "trained"), "RF1"] == 1234.5 and rows.loc[("baseline", "trained"), "seasons"] == 150
+    assert rows[["RF1"]].loc[[("trained", "trained"), ("trained", "baseline")]].isna().all().all()  # not done
+    assert list(rows["paper_RF1"]) == [984, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
+    lm = table5.set_index("paper_architecture").loc["DistilBERT"]
+    assert lm["RF1"] == ours.loc["florida-1982/RF1/lm", "RF1"] and lm["paper_RF1"] == 1464
+    committed4, _ = ablation_tables()  # the committed grid table, where it is written
+    grid = experiment_table("ablations_mlp")
+    if grid is not None:
+        for (_, _, (kind, name)), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
+            if kind == "cell" and name in set(grid.loc[grid["state"] == "done", "cell"]):
+                assert rf1 == grid.set_index("cell").loc[name, "RF1"]
