@@ -11,11 +11,13 @@ policies), the site's guideline and the schedule found for 1982 applied unchange
   environment seeds; the greedy evaluations that pick the best checkpoint use seeds 10000-10002).
 
 Training resumes (runs under ``runs/generalisation/``) and stops at ``--seasons``. Writes
-``results/generalisation/seasons.csv`` (one row per policy and season), ``summary.csv`` and ``summary.md``
-(mean ± std per weather set) and prints the summary.
+``results/generalisation/seasons.csv`` (one row per policy and season), ``meta.json`` (command, commit,
+evaluation time, the trained agents' checkpoints), ``summary.csv`` and ``summary.md`` (mean ± std per weather
+set, medians, season-by-season wins) and prints the summary.
 
     python benchmarks/generalisation.py                      # train (or resume), then evaluate
     python benchmarks/generalisation.py --no-train           # evaluate the runs there are
+    python benchmarks/generalisation.py --summary-only       # rewrite the summary from seasons.csv
 """
 
 from __future__ import annotations
@@ -84,72 +86,104 @@ def seasons_of(policy, label: str) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True).assign(policy=label)
 
 
-def wins(seasons: pd.DataFrame, a: str, b: str) -> str:
-    """In how many held-out seasons (years but 1982, and generated) policy ``a`` beat ``b``."""
-    held = seasons[seasons["year"] != TRAINING_YEAR]
+def wins(held: pd.DataFrame, a: str, b: str) -> str:
+    """In how many of the seasons of ``held`` policy ``a``'s return beat ``b``'s (same seasons, same order)."""
     pa = held[held["policy"] == a].reset_index(drop=True)
     pb = held[held["policy"] == b].reset_index(drop=True)
     return f"{int((pa['return'] > pb['return']).sum())} of {len(pa)}"
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seasons", type=int, default=150, help="training seasons per agent (default 150)")
-    p.add_argument("--no-train", action="store_true", help="only evaluate the runs there are")
-    args = p.parse_args()
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    started = time.time()
-    policies = {}
+def trained_meta() -> dict:
+    """Per generated-weather agent: its run, best checkpoint, seasons trained and training minutes."""
+    meta = {}
     for label, (agent, seed) in TRAINED.items():
-        if not args.no_train:
-            train_cell(agent, seed, args.seasons)
         folder = run_dir(agent, seed)
-        if runs.has_checkpoint(folder, "best"):
-            policies[label] = folder
-    policies.update(REFERENCES)
-    train_s = time.time() - started
-    with one_torch_thread():
-        seasons = pd.concat([seasons_of(policy, label) for label, policy in policies.items()], ignore_index=True)
-    eval_s = time.time() - started - train_s
-    columns = ["policy", "weather", "year", "seed", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
-               "leaching_kg_ha"]
-    seasons[columns].to_csv(RESULTS / "seasons.csv", index=False)
+        if not runs.has_checkpoint(folder, "best"):
+            continue
+        best = json.loads((folder / "best.json").read_text())
+        episodes = runs.read_log(folder)
+        meta[label] = {"run": str(folder.relative_to(ROOT)), "checkpoint": best["checkpoint"],
+                       "best_at_seasons": best.get("episodes_done"), "seasons_trained": len(episodes),
+                       "training_minutes": round(episodes[-1]["elapsed_s"] / 60, 1) if episodes else None}
+    return meta
+
+
+def write_summary() -> str:
+    """summary.csv and summary.md from seasons.csv and meta.json (what the evaluation recorded)."""
+    seasons = pd.read_csv(RESULTS / "seasons.csv")
+    meta = json.loads((RESULTS / "meta.json").read_text())
     summary = generalisation_summary(seasons, TRAINING_YEAR)
     summary.to_csv(RESULTS / "summary.csv", index=False)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=ROOT).stdout.strip()
-    trained = {label: json.loads((run_dir(a, s) / "best.json").read_text()) if (run_dir(a, s) / "best.json").is_file()
-               else None for label, (a, s) in TRAINED.items()}
     table = summary.assign(**{c: [f"{m:.1f} ± {s:.1f}" for m, s in zip(summary[c], summary[f"{c}_std"], strict=True)]
                               for c in ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")})
     table = table[["weather", "policy", "seasons", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha"]]
     table.columns = ["weather", "policy", "seasons", "RF1 return ($/ha)", "N (kg/ha)", "irrigation (mm)",
                      "yield (kg/ha)"]
     years = [y for y in get_site(SITE).historical_years() if y != TRAINING_YEAR]
-    head = [
+    lines = [
         "# Generalisation: Florida RF1 agents on weather they were not trained on",
         "",
-        f"Made by `python benchmarks/generalisation.py` at commit {commit}: greedy seasons, "
-        f"{len(seasons)} in all, {eval_s / 60:.1f} min of evaluation ({train_s / 60:.1f} min of training "
-        "in this sitting).",
-        f"Held-out years ({len(years)}): {', '.join(map(str, years))}. Generated: WGEN seasons of environment "
-        f"seeds {GENERATED_SEEDS[0]}-{GENERATED_SEEDS[-1]}.",
-        "Policies: " + "; ".join(f"`{label}` = {policy}" for label, policy in policies.items()) + ".",
-        "Trained on generated weather (lab recipe, best checkpoint by the mean greedy return on 3 validation "
-        f"seasons, env seeds 10000-10002): {trained}.",
+        f"- command: `{meta['command']}`; commit {meta['commit']}; {meta['seasons']} greedy seasons, "
+        f"{meta['evaluation_minutes']} min of evaluation on the 2-core CPU",
+        f"- held-out years ({len(years)}): {', '.join(map(str, years))}",
+        f"- generated: WGEN seasons of environment seeds {GENERATED_SEEDS[0]}-{GENERATED_SEEDS[-1]}",
+        "- policies: " + "; ".join(f"`{label}` = {policy}" for label, policy in meta["policies"].items()),
+        "- trained on generated weather (lab recipe, seed 0; best checkpoint by the mean greedy return on 3 "
+        "validation seasons, env seeds 10000-10002): "
+        + "; ".join(f"`{label}`: {m['run']}, {m['checkpoint']} (best at season {m['best_at_seasons']} of "
+                    f"{m['seasons_trained']}, {m['training_minutes']} min of training)"
+                    for label, m in meta["trained"].items()),
         "",
         to_markdown(table, index=False),
-        "Held-out seasons (years but 1982, and generated) in which the first policy's return beat the second's:",
-        "",
     ]
-    labels = list(policies)
-    for a in labels[:3]:
-        for b in ("1982 schedule", "guideline"):
-            if a != b:
-                head.append(f"- {a} vs {b}: {wins(seasons, a, b)}")
-    (RESULTS / "summary.md").write_text("\n".join(head) + "\n")
-    print("\n".join(head))
+    for set_name, held in (("held-out years", seasons[(seasons["weather"] == "historical")
+                                                        & (seasons["year"] != TRAINING_YEAR)]),
+                           ("generated seasons", seasons[seasons["weather"] == "generated"])):
+        medians = held.groupby("policy", sort=False)["return"].median()
+        lines += [f"On the {set_name}: median RF1 return " + ", ".join(f"{p} {m:.0f}" for p, m in medians.items())
+                  + "; seasons in which the first policy's return beat the second's:", ""]
+        for a in list(meta["policies"])[:3]:
+            for b in ("1982 schedule", "guideline"):
+                lines.append(f"- {a} vs {b}: {wins(held, a, b)}")
+        lines.append("")
+    text = "\n".join(lines)
+    (RESULTS / "summary.md").write_text(text)
+    return text
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seasons", type=int, default=150, help="training seasons per agent (default 150)")
+    p.add_argument("--no-train", action="store_true", help="only evaluate the runs there are")
+    p.add_argument("--summary-only", action="store_true", help="only rewrite the summary from seasons.csv")
+    args = p.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    if not args.summary_only:
+        policies = {}
+        for label, (agent, seed) in TRAINED.items():
+            if not args.no_train:
+                train_cell(agent, seed, args.seasons)
+            if runs.has_checkpoint(run_dir(agent, seed), "best"):
+                policies[label] = run_dir(agent, seed)
+        policies.update(REFERENCES)
+        started = time.time()
+        with one_torch_thread():
+            seasons = pd.concat([seasons_of(policy, label) for label, policy in policies.items()],
+                                ignore_index=True)
+        columns = ["policy", "weather", "year", "seed", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
+                   "leaching_kg_ha"]
+        seasons[columns].to_csv(RESULTS / "seasons.csv", index=False)
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=ROOT).stdout.strip()
+        meta = {"command": "python benchmarks/generalisation.py" + (f" --seasons {args.seasons}"
+                                                                    if args.seasons != 150 else ""),
+                "commit": commit, "seasons": len(seasons), "evaluation_minutes": round((time.time() - started) / 60, 1),
+                "policies": {label: str(Path(p).relative_to(ROOT)) if isinstance(p, Path) else p
+                             for label, p in policies.items()},
+                "trained": trained_meta()}
+        (RESULTS / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    print(write_summary())
 
 
 if __name__ == "__main__":
