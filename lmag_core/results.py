@@ -429,14 +429,16 @@ def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str],
 
 def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES) -> Path:
     """Write ``<folder>/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
-    table4, table5 = ablation_tables()
+    table4, table5 = (t.assign(seasons=[f"{v:.0f}" if pd.notna(v) else "" for v in t["seasons"]])
+                      for t in ablation_tables())
     grid = experiment_table("ablations_mlp")
     made = (f"`lmag experiment run ablations_mlp` (experiments/ablations_mlp.toml), commits "
             f"{', '.join(sorted({_short(c) for c in grid['commit']}))}" if grid is not None else "not run yet")
     lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
              *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {made}", "",
              "Ours: one greedy season on the fixed 1982 weather of each agent's best checkpoint; `seasons`: the "
-             "seasons it had trained by then (the grid's cells: 150 each, lab recipe, seed 0). The paper's: RF1 "
+             "grid cell's training seasons (150 each, lab recipe, seed 0), or for a shipped policy the season of "
+             "its best checkpoint. The paper's: RF1 "
              "as reported (results/paper/), on Gym-DSSAT's DSSAT build and after ~3,000 seasons.", "",
              "## Table 4: who decides N and who decides water",
              "", "Our trained agent is the MLP (the paper's is its LM agent, which does not learn in lab time "
