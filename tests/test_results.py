@@ -201,9 +201,10 @@ def test_beside_paper_marks_the_papers_cells_we_have_no_policy_for():
     assert set(missing["source"]) == {TABLE_SOURCE} and missing[list(PRESETS)].isna().all().all()
     assert len(side) == len(paper_tables("florida-1982")) + len(no_lm) + len(expected)
     assert list(side["reward_trained"]) == sorted(side["reward_trained"], key=["", *PRESETS].index)
-    rf1 = side[side["reward_trained"] == "RF1"]  # the paper's two rows, then ours: MLP, LM, schedule-search
+    rf1 = side[side["reward_trained"] == "RF1"]  # the paper's two rows, then ours: MLPs, LM, schedule-search
     assert list(rf1["source"][:2]) == [PAPER_SOURCE] * 2
-    assert list(rf1["agent"][2:]) == ["mlp", "lm", "schedule-search"]
+    n_mlp = int(((no_lm["trained_on"] == "RF1") & (no_lm["kind"] == "mlp")).sum())  # 1982 and generated weather
+    assert n_mlp >= 1 and list(rf1["agent"][2:]) == ["mlp"] * n_mlp + ["lm", "schedule-search"]
     assert NOT_TRAINED not in set(beside_paper("florida-1982", no_lm)["policy"])
 
 
