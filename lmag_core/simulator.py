@@ -198,13 +198,6 @@ class SeasonSimulator:
             reuse = (self.season, day)
             self.season = self.run(self.management, self._lookahead_end(day, n > 0 or w > 0), reuse)
             self._season_events = events
-        if day >= self.season.n_days:
-            # the crop failed on the day observed last (the previous run's forced harvest day, where DSSAT
-            # did not say so yet): that day is the season's last, and nothing is applied after it
-            self.management.fertilizer.pop(date, None)
-            self.management.irrigation.pop(date, None)
-            self.day = self.season.n_days - 1
-            return 0.0, 0.0
         if n > 0 or w > 0:
             self._last_event_day = day
         self.day = day
