@@ -37,7 +37,7 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.catalog import load_policy
 from lmag_core.dssat.sites import get_site
 from lmag_core.evaluation import evaluate, one_torch_thread, to_markdown
-from lmag_core.results import generalisation_summary
+from lmag_core.results import GENERALISATION_METRICS, generalisation_summary
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,8 +115,8 @@ def write_summary() -> str:
     summary = generalisation_summary(seasons, TRAINING_YEAR)
     summary.to_csv(RESULTS / "summary.csv", index=False)
     table = summary.assign(**{c: [f"{m:.1f} ± {s:.1f}" for m, s in zip(summary[c], summary[f"{c}_std"], strict=True)]
-                              for c in ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")})
-    table = table[["weather", "policy", "seasons", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha"]]
+                              for c in GENERALISATION_METRICS})
+    table = table[["weather", "policy", "seasons", *GENERALISATION_METRICS]]
     table.columns = ["weather", "policy", "seasons", "RF1 return ($/ha)", "N (kg/ha)", "irrigation (mm)",
                      "yield (kg/ha)"]
     years = [y for y in get_site(SITE).historical_years() if y != TRAINING_YEAR]

@@ -111,10 +111,14 @@ TABLE4_ROWS = (  # (fertilization, irrigation): who decides each input
     ("trained", "baseline", ("cell", "florida-1982__RF1__mlp-fertilization__seed0")),
     ("trained", "trained", ("cell", "florida-1982__RF1__mlp__seed0")),
 )
+NOT_IN_PAPER = "(not in the paper)"
 TABLE5_ROWS = (  # (our agent, the paper's architecture, source)
     ("MLP 3 x 256", "Three-layer MLP", ("cell", "florida-1982__RF1__mlp__seed0")),
     ("MLP 5 x 256", "Five-layer MLP", ("cell", "florida-1982__RF1__mlp-5layer__seed0")),
     ("LM: frozen MiniLM, [CLS] head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
+    # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights
+    ("LM: frozen MiniLM with random weights, [CLS] head", NOT_IN_PAPER,
+     ("cell", "florida-1982__RF1__lm-random__seed0")),
 )
 ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
 
@@ -125,8 +129,8 @@ def ablation_tables(experiment: pd.DataFrame | None = None, ours: pd.DataFrame |
 
     ``experiment``: the ``ablations_mlp`` grid's table (default: results/experiments/ablations_mlp.csv);
     ``ours``: florida-1982's policy table (default: results/tables/florida-1982.csv). A cell not run yet
-    has empty numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's LM row is
-    the shipped LM policy (its best checkpoint came at ``seasons``; the run trained 355).
+    has empty numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's pretrained LM
+    row is the shipped LM policy (``seasons``: the season of its best checkpoint), the unpretrained LM a cell.
     """
     experiment = experiment_table("ablations_mlp") if experiment is None else experiment
     ours = policy_tables("florida-1982") if ours is None else ours
@@ -149,7 +153,7 @@ def ablation_tables(experiment: pd.DataFrame | None = None, ours: pd.DataFrame |
     table4 = pd.DataFrame([{"fertilization": f, "irrigation": w, **numbers(source), "paper_RF1": paper4[(f, w)]}
                            for f, w, source in TABLE4_ROWS])
     table5 = pd.DataFrame([{"agent": label, "paper_architecture": arch, **numbers(source),
-                            "paper_RF1": paper5[arch]} for label, arch, source in TABLE5_ROWS])
+                            "paper_RF1": paper5.get(arch, math.nan)} for label, arch, source in TABLE5_ROWS])
     return (table4.reindex(columns=["fertilization", "irrigation", *ABLATION_COLUMNS]),
             table5.reindex(columns=["agent", "paper_architecture", *ABLATION_COLUMNS]))
 
@@ -447,7 +451,9 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "## Table 5: which Q-network", "",
              "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
              "MiniLM, [CLS] head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
-             "the paper's ResNet rows are not reproduced.", "", _markdown(table5)]
+             "the paper's ResNet rows are not reproduced. The last row, which the paper does not have, tests its "
+             "claim that pretrained language knowledge helps: the same agent, recipe and seed on MiniLM with "
+             "random weights (`random-minilm`).", "", _markdown(table5)]
     path = Path(folder) / "tables_4_5.md"
     runs.write_atomic(path, "\n".join(lines) + "\n")
     return path

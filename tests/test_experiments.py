@@ -62,7 +62,7 @@ def test_paper_and_ablation_grids_hold_the_papers_cells():
     assert ablations["mlp-5layer"].mlp_hidden_sizes == (256,) * 5
     assert ablations["mlp-3layer"].mlp_hidden_sizes == (256,) * 3
     # the random encoder is merged into the recipe's LM settings, not in place of them
-    assert ablations["lm-random"].lm.encoder == "random-distilbert" and ablations["lm-random"].lm.mode == "frozen"
+    assert ablations["lm-random"].lm.encoder == "random-minilm" and ablations["lm-random"].lm.mode == "frozen"
     assert ablations["lm"].lm.encoder == "all-MiniLM-L6-v2"
 
 

@@ -10,6 +10,7 @@ from transformers import DistilBertConfig, DistilBertModel
 from lmag_core.agents import (
     MINILM,
     RANDOM_DISTILBERT,
+    RANDOM_MINILM,
     LMQNetwork,
     LMQNetworkConfig,
     load_encoder,
@@ -324,6 +325,18 @@ def test_random_distilbert_is_seeded():
     weight = "transformer.layer.0.attention.q_lin.weight"
     assert torch.equal(a.state_dict()[weight], b.state_dict()[weight])
     assert not torch.equal(a.state_dict()[weight], c.state_dict()[weight])
+
+
+def test_random_minilm_is_minilm_without_its_pretrained_weights_and_seeded(minilm):
+    a, b = load_encoder(RANDOM_MINILM, seed=0), load_encoder(RANDOM_MINILM, seed=0)
+    c = load_encoder(RANDOM_MINILM, seed=1)
+    pretrained = minilm.state_dict()
+    assert a.state_dict().keys() == pretrained.keys()  # the same architecture (no pooler in either)
+    assert all(a.state_dict()[k].shape == v.shape for k, v in pretrained.items())
+    weight = "encoder.layer.0.attention.self.query.weight"
+    assert torch.equal(a.state_dict()[weight], b.state_dict()[weight])
+    assert not torch.equal(a.state_dict()[weight], c.state_dict()[weight])
+    assert not torch.allclose(a.state_dict()[weight], pretrained[weight], atol=1e-2)
 
 
 @pytest.mark.parametrize("mode", ["frozen", "top-k"])

@@ -18,6 +18,7 @@ from lmag_core.results import (
     GENERALISATION,
     KINDS,
     LIVE_SOURCE,
+    NOT_IN_PAPER,
     NOT_TRAINED,
     PAPER_COLUMNS,
     PAPER_SOURCE,
@@ -247,7 +248,8 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     done = {"cell": "florida-1982__RF1__mlp-irrigation__seed0", "state": "done", "seasons": 150, "n_kg_ha": 360.0,
             "irrigation_mm": 120.0, "yield_kg_ha": 11000.0, "RF1": 1234.5}
     running = {**done, "cell": "florida-1982__RF1__mlp__seed0", "state": "running", "RF1": 999.0}
-    table4, table5 = ablation_tables(experiment=pd.DataFrame([done, running]))
+    unpretrained = {**done, "cell": "florida-1982__RF1__lm-random__seed0", "RF1": 321.0}
+    table4, table5 = ablation_tables(experiment=pd.DataFrame([done, running, unpretrained]))
     rows = table4.set_index(["fertilization", "irrigation"])
     assert rows.loc[("baseline", "baseline"), "RF1"] == ours.loc["florida-guideline", "RF1"]
     assert rows.loc[("baseline", "trained"), "RF1"] == 1234.5 and rows.loc[("baseline", "trained"), "seasons"] == 150
@@ -255,6 +257,8 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     assert list(rows["paper_RF1"]) == [984, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
     lm = table5.set_index("paper_architecture").loc["DistilBERT"]
     assert lm["RF1"] == ours.loc["florida-1982/RF1/lm", "RF1"] and lm["paper_RF1"] == 1464
+    random_lm = table5.set_index("paper_architecture").loc[NOT_IN_PAPER]  # the paper has no such row
+    assert random_lm["RF1"] == 321.0 and random_lm["seasons"] == 150 and pd.isna(random_lm["paper_RF1"])
     committed4, _ = ablation_tables()  # the committed grid table, where it is written
     grid = experiment_table("ablations_mlp")
     if grid is not None:
