@@ -433,7 +433,7 @@ def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str],
 
 def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES) -> Path:
     """Write ``<folder>/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
-    table4, table5 = (t.assign(seasons=[f"{v:.0f}" if pd.notna(v) else "" for v in t["seasons"]])
+    table4, table5 = (t.assign(**{c: [f"{v:.0f}" if pd.notna(v) else "" for v in t[c]] for c in ("seasons", "paper_RF1")})
                       for t in ablation_tables())
     grid = experiment_table("ablations_mlp")
     made = (f"`lmag experiment run ablations_mlp` (experiments/ablations_mlp.toml), commits "
