@@ -43,11 +43,10 @@ def load_transitions(run_dir: str) -> dict[str, np.ndarray]:
     from safetensors.torch import load_file
 
     data = {k: v.numpy() for k, v in load_file(runs.checkpoint_dir(run_dir, "latest") / "replay.safetensors").items()}
-    table = default_token_table()
+    inverse = {int(t): i for i, t in enumerate(default_token_table().table)}  # token id -> integer
     for key in ("observations", "next_observations"):
         x = data[key]
         if x.dtype == np.int64:  # token ids [CLS] ... [SEP] -> integers
-            inverse = {int(t): i for i, t in enumerate(table.table)}
             data[key] = np.vectorize(inverse.__getitem__)(x[:, 1:-1])
         else:
             data[key] = np.floor(x * NORMALISED_MAX + 0.5).clip(0, NORMALISED_MAX).astype(np.int64)
@@ -57,7 +56,11 @@ def load_transitions(run_dir: str) -> dict[str, np.ndarray]:
 def offline_dqn(head: torch.nn.Module, x: torch.Tensor, obs: np.ndarray, nxt: np.ndarray, data: dict,
                 updates: int, lr: float, lr_final: float, seed: int, every: int = 0,
                 score: Callable[[], float] | None = None) -> list[float]:
-    """The lab recipe's TD updates of ``head`` on inputs ``x`` (rows indexed by ``obs`` / ``nxt``).
+    """The lab recipe's TD update of ``head`` on inputs ``x`` (rows indexed by ``obs`` / ``nxt``), written out.
+
+    A copy of :meth:`lmag_core.agents.dqn.DQN.update` on precomputed features, with two differences: no
+    gradient clamp, and the step size falls from ``lr`` to ``lr_final`` over these ``updates``. TODO: drive
+    ``DQN`` itself (its LM feature cache serves the same purpose), so the probe cannot drift from the recipe.
 
     Returns ``score()`` after every ``every`` updates (a greedy season's return), or [] without them.
     """
