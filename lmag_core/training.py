@@ -3,7 +3,8 @@
 ``train(config, out)`` makes a run folder (layout in :mod:`lmag_core.runs`); ``train(resume=run_dir)``
 continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 
-1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them;
+1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them (in the
+   first ``demo_seasons`` seasons, a baseline's noised action instead: :mod:`lmag_core.agents.demonstrations`);
 2. **store**: each environment's (n-step) transition in the replay buffer (those ending at harvest
    ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`;
 3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
@@ -54,6 +55,7 @@ from tqdm.auto import tqdm
 
 from lmag_core import runs
 from lmag_core.actions import N_ACTIONS
+from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer
@@ -88,6 +90,7 @@ class EpisodeRow:
     q: float | None
     env: int
     rewards: dict  # the season's return under each preset RF1..RF5
+    demonstration: str | None = None  # the baseline that played this season (demo_seasons), None: the agent
 
     def to_dict(self) -> dict:
         row = asdict(self)
@@ -418,7 +421,7 @@ def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, 
 
 
 def episode_row(state: TrainState, totals: SeasonTotals, env: int, epsilon: float, started_s: float,
-                elapsed_s: float) -> EpisodeRow:
+                elapsed_s: float, demonstration: str | None = None) -> EpisodeRow:
     """The log row of a season that just finished (the update stats since the previous row are consumed)."""
     losses, state.losses = state.losses, []
     mean = (lambda key: float(np.mean([u[key] for u in losses]))) if losses else (lambda key: None)
@@ -429,6 +432,7 @@ def episode_row(state: TrainState, totals: SeasonTotals, env: int, epsilon: floa
         leaching_kg_ha=totals.leaching_kg_ha, epsilon=epsilon, steps=totals.steps, dssat_runs=totals.dssat_runs,
         wall_s=time.time() - started_s, elapsed_s=elapsed_s, global_step=state.global_step, updates=state.updates,
         loss=mean("loss"), q=mean("q"), env=env, rewards={k: totals.returns[k] for k in PRESETS},
+        demonstration=demonstration,
     )
 
 
@@ -478,6 +482,9 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     obs, _ = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
     states = agent.preprocess_batch(split_batch(obs))
     seasons = [new_season() for _ in range(config.n_envs)]
+    demos = Demonstrations(config, config.n_envs, state.episodes_done)
+    for i in range(config.n_envs):
+        demos.start_season(i)
     windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
     try:
@@ -485,6 +492,8 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
             # 1. collect
             epsilon = config.epsilon(state.episodes_done, state.global_step)
             actions = select_actions(agent, states, epsilon, rng, config)
+            actions = demos.actions(split_batch(obs), actions, ~resetting, rng,
+                                    lambda n: random_actions(rng, n, config))
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
             next_states = agent.preprocess_batch(split_batch(next_obs))
 
@@ -492,6 +501,7 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
             for i in range(config.n_envs):
                 if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
                     seasons[i] = new_season()
+                    demos.start_season(i)
                     continue
                 ended = bool(terminations[i] or truncations[i])
                 for *transition, done, horizon in windows[i].push(states[i], actions[i], rewards[i],
@@ -510,7 +520,7 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                 if state.episodes_done >= config.episodes:
                     break
                 totals, started_s = seasons[i]
-                row = episode_row(state, totals, int(i), epsilon, started_s, elapsed()).to_dict()
+                row = episode_row(state, totals, int(i), epsilon, started_s, elapsed(), demos.playing(i)).to_dict()
                 state.episodes_done += 1
                 runs.append_log(run_dir, EPISODE_LOG, row)
                 bar.update(1)

@@ -1,9 +1,10 @@
-"""Training recipes as data, n-step transitions, batched acting, and a short run of the lab recipe that learns."""
+"""Training recipes as data, n-step transitions, batched acting, demonstration seasons, and a short lab run that learns."""
 
 import numpy as np
 import pytest
 
 from lmag_core import DSSATMaizeEnv
+from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
@@ -11,7 +12,7 @@ from lmag_core.agents.replay import NStepWindow
 from lmag_core.catalog import load_policy
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.training import random_actions, select_actions, train
+from lmag_core.training import random_actions, read_log, select_actions, train
 
 
 @pytest.mark.parametrize("agent", ["mlp", "lm"])
@@ -90,3 +91,39 @@ def test_lab_recipe_improves_the_greedy_return_of_an_untrained_agent(tmp_path):
     run = train(config, tmp_path / "run", progress=False)
     after = evaluate(load_policy(run, "latest"), site="florida", seed=0, reward="RF1").summary.loc["mean", "return"]
     assert after > before + 100, (before, after)
+
+
+def test_demonstration_seasons_play_the_sites_baseline_on_the_action_grid(tmp_path):
+    """demo_seasons: the guideline plays the first seasons (N 40+40+150+130 snapped to 40+40+160+120), then the agent."""
+    config = DQNConfig.for_agent("mlp", "paper", site="florida", seed=0, episodes=3, n_envs=2, demo_seasons=2,
+                                 demo_epsilon=0.0, buffer_size=2000, checkpoint_every=1)
+    log = read_log(train(config, tmp_path / "run", progress=False))
+    assert [r["demonstration"] for r in log] == ["florida-guideline", "florida-guideline", None]
+    for demo in log[:2]:  # the guideline's events, and 12 mm for each of its 12.7 mm irrigations
+        assert demo["n_kg_ha"] == 360.0 and demo["irrigation_mm"] > 0 and demo["irrigation_mm"] % 12 == 0
+    assert log[2]["n_kg_ha"] > 2000  # the paper's exploration: uniform random actions, N on 4 days in 5
+
+
+def test_demonstration_noise_and_resume_count():
+    """Noise replaces a day's action by an exploring one; a resumed run goes on with the seasons still owed."""
+    config = DQNConfig.for_agent("mlp", "lab", site="florida-1982", demo_seasons=3, demo_epsilon=1.0)
+    demos = Demonstrations(config, n_envs=2, seasons_started=2)  # resumed with 2 seasons done
+    demos.start_season(0)
+    demos.start_season(1)
+    assert (demos.playing(0), demos.playing(1)) == ("florida-guideline", None)
+    env = DSSATMaizeEnv(site="florida")
+    obs, _ = env.reset(seed=0)
+    env.close()
+    agent_actions = np.array([7, 7])
+    actions = demos.actions([obs, obs], agent_actions, np.array([True, True]), np.random.default_rng(0),
+                            lambda n: np.full(n, 24))
+    assert list(actions) == [24, 7]  # env 0: noise (p = 1) instead of the guideline; env 1: the agent's own
+
+
+def test_demonstration_settings_are_checked():
+    with pytest.raises(ConfigError, match="demo_policy must be a baseline"):
+        DQNConfig(demo_policy="farmer")
+    with pytest.raises(ConfigError, match="demo_epsilon must lie in"):
+        DQNConfig(demo_epsilon=1.5)
+    with pytest.raises(ConfigError, match="demo_seasons must be"):
+        DQNConfig(demo_seasons=-1)

@@ -5,7 +5,8 @@ Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512,
 clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
 times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
 target copy every 120). Options beyond the paper: Double DQN, Huber loss, soft target updates (``tau``),
-n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling.
+n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling,
+demonstration seasons (the first ``demo_seasons`` played by a baseline policy with noise, as in DQfD).
 Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
 
 The config is data: ``to_json``/``from_json`` round-trip it with a version stamp; unknown keys raise.
@@ -21,6 +22,7 @@ import torch.nn.functional as F
 from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
 from lmag_core.agents.recipes import RECIPES, recipe_values
 from lmag_core.agents.replay import ReplaySamples
+from lmag_core.baselines import BASELINES
 from lmag_core.config import JSONConfig
 from lmag_core.env import MODES as ENV_MODES
 from lmag_core.errors import ConfigError
@@ -75,6 +77,9 @@ class DQNConfig(JSONConfig):
     explore_n_prob: float | None = None  # set: a random action applies N with this probability (else uniform)
     explore_w_prob: float | None = None  # set: a random action irrigates with this probability (else uniform)
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
+    demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
+    demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.baselines); None: the site's
+    demo_epsilon: float = 0.2  # chance that a demonstration day takes an exploring random action instead
     terminal_repeats: int = 8  # times the terminal transition is stored (paper: 8)
     reward_scale: float = 1.0  # rewards are multiplied by this before learning (logs keep $/ha)
     # logging and checkpoints
@@ -119,6 +124,14 @@ class DQNConfig(JSONConfig):
             raise ConfigError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if int(self.demo_seasons) < 0:
+            raise ConfigError(f"demo_seasons must be a non-negative integer, got {self.demo_seasons!r}")
+        if not 0.0 <= self.demo_epsilon <= 1.0:
+            raise ConfigError(f"demo_epsilon must lie in [0, 1], got {self.demo_epsilon}")
+        if self.demo_policy is not None:
+            if self.demo_policy not in BASELINES:
+                raise ConfigError(f"demo_policy must be a baseline ({', '.join(BASELINES)}) or None, "
+                                  f"not {self.demo_policy!r}")
         for name in ("explore_n_prob", "explore_w_prob"):
             if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must lie in [0, 1] or be None, got {getattr(self, name)}")

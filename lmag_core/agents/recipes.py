@@ -32,6 +32,10 @@ RECIPES: dict[str, dict[str, dict]] = {
             "explore_n_prob": 0.05,  # a random day fertilises with p = 0.05, not 0.8: ~650 kg N/season, not 10,000
             "explore_w_prob": 0.1,  # and irrigates with p = 0.1: each non-zero day costs a DSSAT re-run
             "terminal_repeats": 1,
+            # the site's baseline plays the first 30 seasons (each day noised with p 0.2): the replay starts with
+            # the management agronomists use, not with 10,000 or 0 kg N (docs/training.md: the LM's best 949 -> ...)
+            "demo_seasons": 30,
+            "demo_epsilon": 0.2,
             "eval_every": 5,
         },
         # the greedy return plateaus and swings by ±150 $/ha at a constant 5e-4: anneal to 5e-5 (~300 seasons)
