@@ -452,8 +452,11 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
              "MiniLM, [CLS] head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
              "the paper's ResNet rows are not reproduced. The last row, which the paper does not have, tests its "
-             "claim that pretrained language knowledge helps: the same agent, recipe and seed on MiniLM with "
-             "random weights (`random-minilm`).", "", _markdown(table5)]
+             "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
+             "(`random-minilm`), trained like the grid's other cells without demonstration seasons "
+             "(`demo_seasons = 0`). Its like-for-like pretrained run (the same recipe and seed) had 948.9 by "
+             "season 70 and in 150 seasons (results/recipe_search/learning_curves_before_demos/); the shipped "
+             "LM row above was trained with the lab recipe's 30 demonstration seasons.", "", _markdown(table5)]
     path = Path(folder) / "tables_4_5.md"
     runs.write_atomic(path, "\n".join(lines) + "\n")
     return path
