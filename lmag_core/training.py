@@ -480,7 +480,8 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     bar = tqdm(total=config.episodes, initial=state.episodes_done, disable=not progress, desc="episodes",
                dynamic_ncols=True)
     obs, _ = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
-    states = agent.preprocess_batch(split_batch(obs))
+    observations = split_batch(obs)  # one dict per env: what a demonstrating baseline reads
+    states = agent.preprocess_batch(observations)
     seasons = [new_season() for _ in range(config.n_envs)]
     demos = Demonstrations(config, config.n_envs, state.episodes_done)
     for i in range(config.n_envs):
@@ -492,10 +493,10 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
             # 1. collect
             epsilon = config.epsilon(state.episodes_done, state.global_step)
             actions = select_actions(agent, states, epsilon, rng, config)
-            actions = demos.actions(split_batch(obs), actions, ~resetting, rng,
-                                    lambda n: random_actions(rng, n, config))
+            actions = demos.actions(observations, actions, ~resetting, rng, lambda n: random_actions(rng, n, config))
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-            next_states = agent.preprocess_batch(split_batch(next_obs))
+            next_observations = split_batch(next_obs)
+            next_states = agent.preprocess_batch(next_observations)
 
             # 2. store
             for i in range(config.n_envs):
@@ -528,7 +529,7 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                 if _end_of_episode(row, agent, dqn, replay, rng, config, state, run_dir, elapsed, callback):
                     return run_dir
             resetting = terminations | truncations
-            obs, states = next_obs, next_states
+            observations, states = next_observations, next_states
     finally:
         bar.close()
     return run_dir

@@ -33,7 +33,7 @@ RECIPES: dict[str, dict[str, dict]] = {
             "explore_w_prob": 0.1,  # and irrigates with p = 0.1: each non-zero day costs a DSSAT re-run
             "terminal_repeats": 1,
             # the site's baseline plays the first 30 seasons (each day noised with p 0.2): the replay starts with
-            # the management agronomists use, not with 10,000 or 0 kg N (docs/training.md: the LM's best 949 -> ...)
+            # the management agronomists use; the LM agent's best went from 949 to 1243 (docs/training.md)
             "demo_seasons": 30,
             "demo_epsilon": 0.2,
             "eval_every": 5,
