@@ -13,6 +13,7 @@ per agent and site, the median minutes and seasons to beat the baseline and to r
 
     python benchmarks/learning_curves.py                       # every cell, default budgets
     python benchmarks/learning_curves.py --only mlp --sites florida-1982 --budget-scale 0.5
+    python benchmarks/learning_curves.py --only lm --seeds 1    # one lane of two on a 2-core machine
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--only", choices=list(AGENTS), help="one agent only")
     p.add_argument("--sites", nargs="+", default=list(BEST_SCHEDULE), choices=list(BEST_SCHEDULE))
+    p.add_argument("--seeds", nargs="+", type=int, help="these seeds only (two sittings can share the machine)")
     p.add_argument("--budget-scale", type=float, default=1.0, help="multiply every time budget (default 1)")
     p.add_argument("--no-train", action="store_true", help="only summarise the runs there are")
     args = p.parse_args()
@@ -104,6 +106,8 @@ def main() -> None:
         for site in args.sites:
             target = FRACTION * references[site]["best_schedule"]
             for seed in range(seeds[site]):
+                if args.seeds is not None and seed not in args.seeds:
+                    continue
                 run_dir = RUNS / f"{site}__{agent}__{seed}"
                 if not args.no_train:
                     start = time.time()

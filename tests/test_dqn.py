@@ -144,6 +144,24 @@ def test_update_moves_online_only_until_target_sync(observations, options):
         assert torch.allclose(v, expected)
 
 
+@pytest.mark.parametrize("agent_name", ["mlp", "lm"])
+def test_advantage_learning_lowers_only_the_targets_of_non_greedy_actions(observations, agent_name):
+    config = DQNConfig.for_agent(agent_name, "lab", site="florida", double_dqn=False, advantage_learning=0.0)
+    agent = make_agent(config, 9)
+    samples = _batch(agent, observations, seed=1)
+    plain = DQN(agent, config).td_target(samples)
+    dqn = DQN(agent, config.replace(advantage_learning=0.5))
+    lowered = dqn.td_target(samples)
+    with torch.no_grad():
+        q = agent.q_of(dqn.target_network, samples.observations)
+    gap = q.max(dim=1).values - q.gather(1, samples.actions[:, None]).squeeze(1)
+    assert torch.allclose(lowered, plain - 0.5 * gap, atol=1e-6)
+    greedy = samples.actions == q.argmax(dim=1)
+    assert torch.equal(lowered[greedy], plain[greedy]) and bool((lowered[~greedy] < plain[~greedy]).all())
+    with pytest.raises(ValueError, match=r"advantage_learning must lie in \[0, 1\)"):
+        config.replace(advantage_learning=1.0)
+
+
 def _tiny(seed, **kw):
     return DQNConfig.for_agent("mlp", site="florida", seed=seed, episodes=3, max_episode_steps=12,
                                buffer_size=300, batch_size=16, train_frequency=4, target_network_frequency=8,

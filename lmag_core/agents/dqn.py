@@ -4,7 +4,7 @@ Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512,
 16 environment steps, a hard target copy every 128 steps, Adam lr 1e-5, MSE loss with every gradient
 clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
 times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
-target copy every 120). Options beyond the paper: Double DQN, Huber loss, soft target updates (``tau``),
+target copy every 120). Options beyond the paper: Double DQN, advantage learning, Huber loss, soft target updates (``tau``),
 n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling,
 demonstration seasons (the first ``demo_seasons`` played by a baseline policy with noise, as in DQfD).
 Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
@@ -70,6 +70,7 @@ class DQNConfig(JSONConfig):
     loss: str = "mse"  # 'mse' (paper) or 'huber'
     grad_clamp: float | None = 1.0  # clamp every gradient element to [-c, c] (paper: 1); None: off
     double_dqn: bool = False  # Double DQN targets (online argmax, target value)
+    advantage_learning: float = 0.0  # α of Baird's advantage learning: targets lowered by α·(V(s) - Q(s, a))
     epsilon_start: float = 1.0  # exploration rate of the first episode
     epsilon_decay: float = 0.994  # ε multiplied by this after each episode
     epsilon_min: float = 0.01  # floor of ε
@@ -124,6 +125,8 @@ class DQNConfig(JSONConfig):
             raise ConfigError(f"epsilon_decay must lie in (0, 1], got {self.epsilon_decay}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if not 0.0 <= self.advantage_learning < 1.0:
+            raise ConfigError(f"advantage_learning must lie in [0, 1), got {self.advantage_learning}")
         if int(self.demo_seasons) < 0:
             raise ConfigError(f"demo_seasons must be a non-negative integer, got {self.demo_seasons!r}")
         if not 0.0 <= self.demo_epsilon <= 1.0:
@@ -182,7 +185,14 @@ class DQN:
                 next_value = next_q.max(dim=1).values
             rewards = samples.rewards * c.reward_scale
             discount = c.gamma if samples.horizons is None else c.gamma**samples.horizons  # n-step: γ^n
-            return rewards + discount * next_value * (1.0 - samples.dones)
+            target = rewards + discount * next_value * (1.0 - samples.dones)
+            if c.advantage_learning:
+                # Bellemare et al. 2016: the greedy action keeps its target, every other action's falls by α
+                # times its gap, so gaps of a few dollars (one irrigation) grow by 1/(1-α) over the fit's noise
+                q_here = self.agent.q_of(self.target_network, samples.observations)
+                taken = q_here.gather(1, samples.actions[:, None]).squeeze(1)
+                target = target - c.advantage_learning * (q_here.max(dim=1).values - taken)
+            return target
 
     def learning_rate(self) -> float:
         """The step size of the next update (constant, or falling linearly to ``learning_rate_final``)."""

@@ -20,6 +20,9 @@ RECIPES: dict[str, dict[str, dict]] = {
             "gamma": 1.0,  # the season is finite and dap is observed: score what is evaluated, undiscounted
             "n_step": 8,  # the yield arrives once, at harvest: n-step returns carry it back 8x faster
             "double_dqn": True,
+            # advantage learning: a day's actions differ by a few dollars (one irrigation costs $6.6-26) against a
+            # ~$1,500 season, within the fit's noise; α 0.9 widens those gaps 10x (docs/training.md)
+            "advantage_learning": 0.9,
             "dueling": True,  # a day's actions differ by dollars against a ~$1,500 return: learn the differences
             "loss": "huber",
             "batch_size": 128,
