@@ -11,14 +11,13 @@ plays one greedy season in DSSAT:
 - ``mlp-quantised``: the MLP on the state rounded to the text's integers (what the text can say);
 - ``lm-cls`` (and the other poolings given): the lab LM head on frozen MiniLM features of the same states.
 
-    python benchmarks/lm_offline_probe.py runs/learning_curves/florida-1982__mlp__0 \\
-        runs/learning_curves/florida-1982__lm__0 --updates 30000
+    python benchmarks/lm_offline_probe.py runs/learning_curves_v1/florida-1982__mlp__0 \\
+        runs/learning_curves_v1/florida-1982__lm__0 --updates 30000
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import itertools
 import os
 import time
@@ -26,16 +25,17 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from lm_distill_probe import QuantisedMLPAgent, season_return
 
 from lmag_core import runs
+from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
 from lmag_core.agents.policy import LMAgent
+from lmag_core.agents.replay import ReplaySamples
 from lmag_core.text.tokens import default_token_table
 from lmag_core.variables import NORMALISED_MAX
 
-REWARD_SCALE, TAU, BATCH = 1e-3, 0.005, 128  # the lab recipe's values
+BATCH = 128  # the lab recipe's batch
 
 
 def load_transitions(run_dir: str) -> dict[str, np.ndarray]:
@@ -53,40 +53,27 @@ def load_transitions(run_dir: str) -> dict[str, np.ndarray]:
     return data
 
 
-def offline_dqn(head: torch.nn.Module, x: torch.Tensor, obs: np.ndarray, nxt: np.ndarray, data: dict,
-                updates: int, lr: float, lr_final: float, seed: int, every: int = 0,
+def offline_dqn(agent, states: torch.Tensor, obs: np.ndarray, nxt: np.ndarray, data: dict, updates: int,
+                lr: float, lr_final: float, seed: int, every: int = 0,
                 score: Callable[[], float] | None = None) -> list[float]:
-    """The lab recipe's TD update of ``head`` on inputs ``x`` (rows indexed by ``obs`` / ``nxt``), written out.
+    """The lab recipe's DQN (:class:`lmag_core.agents.dqn.DQN`, its update and target sync) on a fixed buffer.
 
-    A copy of :meth:`lmag_core.agents.dqn.DQN.update` on precomputed features, with two differences: no
-    gradient clamp, and the step size falls from ``lr`` to ``lr_final`` over these ``updates``. TODO: drive
-    ``DQN`` itself (its LM feature cache serves the same purpose), so the probe cannot drift from the recipe.
-
-    Returns ``score()`` after every ``every`` updates (a greedy season's return), or [] without them.
+    ``states`` are the agent's inputs of every distinct state, rows indexed by ``obs`` / ``nxt``; the only
+    departure from the recipe is the step size, from ``lr`` to ``lr_final`` over these ``updates``. The LM
+    agent's feature cache computes each state's frozen features once. Returns ``score()`` after every
+    ``every`` updates (a greedy season's return), or [] without them.
     """
-    target = copy.deepcopy(head)
-    opt = torch.optim.Adam(head.parameters(), lr=lr)
+    config = DQNConfig.for_agent(agent.kind, "lab", learning_rate=lr, learning_rate_final=lr_final,
+                                 lr_decay_updates=updates, batch_size=BATCH)
+    dqn = DQN(agent, config)
     rng = np.random.default_rng(seed)
-    actions = torch.as_tensor(data["actions"])
-    rewards = torch.as_tensor(data["rewards"]) * REWARD_SCALE
-    dones = torch.as_tensor(data["dones"])
+    columns = {k: torch.as_tensor(data[k]) for k in ("actions", "rewards", "dones", "horizons") if k in data}
     scores = []
     for step in range(updates):
-        for group in opt.param_groups:
-            group["lr"] = lr + min(1.0, step / updates) * (lr_final - lr)
-        b = torch.as_tensor(rng.integers(0, len(actions), BATCH))
-        with torch.no_grad():
-            xn = x[nxt[b]]
-            best = head(xn).argmax(1, keepdim=True)
-            y = rewards[b] + target(xn).gather(1, best).squeeze(1) * (1.0 - dones[b])  # γ = 1: no γ^n
-        q = head(x[obs[b]]).gather(1, actions[b, None]).squeeze(1)
-        loss = F.smooth_l1_loss(q, y)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        with torch.no_grad():
-            for t, o in zip(target.parameters(), head.parameters(), strict=True):
-                t.lerp_(o, TAU)
+        b = rng.integers(0, len(obs), BATCH)
+        dqn.update(ReplaySamples(observations=states[obs[b]], next_observations=states[nxt[b]],
+                                 **{k: v[b] for k, v in columns.items()}))
+        dqn.sync_target()
         if every and step % every == every - 1:
             scores.append(score())
     return scores
@@ -122,28 +109,22 @@ def main() -> None:
         for seed in args.seeds:
             t0 = time.time()
             student = QuantisedMLPAgent(n_layers, seed=seed + 1, dueling=True)
-            scores = offline_dqn(student.network, x, obs, nxt, data, args.updates, 5e-4, 5e-5, seed, args.every,
+            scores = offline_dqn(student, x, obs, nxt, data, args.updates, 5e-4, 5e-5, seed, args.every,
                                  lambda agent=student: season_return(agent, args.site)[0])
             report(f"mlp-quantised lr 5e-4 -> 5e-5 seed {seed}", scores, t0)
 
         ids = torch.as_tensor(table.ids(states))
         for pooling in args.poolings:
-            features = None
             for lr, seed in itertools.product(args.lm_lr, args.seeds):
                 t0 = time.time()
                 config = LMQNetworkConfig(mode="frozen", pooling=pooling, seq_len=ids.shape[1], dueling=True,
                                           cache_size=len(ids) + 1000, seed=seed + 1)
                 net = LMQNetwork(config)
-                if features is None:  # the frozen features of every state, once per pooling
-                    with torch.no_grad():
-                        features = torch.cat([net.head_input(ids[i:i + 512], use_cache=False)
-                                              for i in range(0, len(ids), 512)])
                 agent = LMAgent(n_layers, network=net)
-                scores = offline_dqn(net.head, features, obs, nxt, data, args.updates, lr, lr, seed, args.every,
+                scores = offline_dqn(agent, ids, obs, nxt, data, args.updates, lr, lr, seed, args.every,
                                      lambda agent=agent: season_return(agent, args.site)[0])
                 report(f"lm-{pooling} lr {lr:.0e} seed {seed}", scores, t0)
                 del net, agent
-            del features
 
 
 if __name__ == "__main__":
