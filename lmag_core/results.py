@@ -456,7 +456,7 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "(`random-minilm`), trained like the grid's other cells without demonstration seasons "
              "(`demo_seasons = 0`). Its like-for-like pretrained run (the same recipe and seed) had 948.9 by "
              "season 70 and in 150 seasons (results/recipe_search/learning_curves_before_demos/); the shipped "
-             "LM row above was trained with the lab recipe's 30 demonstration seasons.", "", _markdown(table5)]
+             "LM row above was trained with the lab recipe's 30 demonstration seasons and advantage learning.", "", _markdown(table5)]
     path = Path(folder) / "tables_4_5.md"
     runs.write_atomic(path, "\n".join(lines) + "\n")
     return path
