@@ -33,14 +33,12 @@ def main() -> None:
     args = p.parse_args()
     before, after = pd.read_csv(args.before), pd.read_csv(args.after)
     keys = ["agent", "site", "seed"]
-    runs = before[keys].drop_duplicates().merge(after[keys].drop_duplicates()).sort_values(keys)
-    for run in runs.itertuples(index=False):
-        print(f"{run.agent} {run.site} seed {run.seed}")
+    runs = {label: dict(iter(curves.groupby(keys))) for label, curves in (("before", before), ("after", after))}
+    for agent, site, seed in sorted(runs["before"].keys() & runs["after"].keys()):
+        print(f"{agent} {site} seed {seed}")
         for low, high in zip(args.windows, args.windows[1:], strict=False):
-            for label, curves in (("before", before), ("after", after)):
-                curve = curves[(curves["agent"] == run.agent) & (curves["site"] == run.site)
-                               & (curves["seed"] == run.seed)]
-                print(f"  seasons {low:3d}-{high:<3d} {label:6s} {window_stats(curve, low, high)}")
+            for label, by_run in runs.items():
+                print(f"  seasons {low:3d}-{high:<3d} {label:6s} {window_stats(by_run[agent, site, seed], low, high)}")
 
 
 if __name__ == "__main__":
