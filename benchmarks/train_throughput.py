@@ -4,10 +4,12 @@
    non-zero action re-runs the season) through ``make_vector_env`` with 1 worker (SyncVectorEnv) and 2
    workers (AsyncVectorEnv subprocesses), including the agent's action selection (greedy forward pass).
 2. Learner: ``DQN.update`` on batches of real states, per agent (mlp; lm full/top-k/frozen), at each agent's
-   reference batch size unless ``--batch-size`` is given.
+   reference batch size unless ``--batch-size`` is given, with the target syncs the recipe makes per update
+   (the paper: a hard copy every 30 updates; ``lab``: a soft update after every one).
 
-    python benchmarks/train_throughput.py                 # all agents
+    python benchmarks/train_throughput.py                 # all agents, the paper's recipe
     python benchmarks/train_throughput.py --agents mlp --steps 40
+    python benchmarks/train_throughput.py --agents mlp,lm-frozen --recipe lab   # the lab's frozen [CLS] agent
 """
 
 from __future__ import annotations
@@ -50,10 +52,15 @@ def updates_per_s(config: DQNConfig, agent, observations: list[dict], seconds: f
     for s, s2 in zip(states[:-1], states[1:], strict=True):
         replay.add(s, int(rng.integers(25)), float(rng.normal()), s2, False)
     dqn.update(replay.sample(config.batch_size))  # warm-up (fills an LM's feature cache)
-    n, start = 0, time.perf_counter()
+    # target syncs per update, as training's learn() makes them: every target_network_frequency env steps
+    syncs_per_update = config.train_frequency / (config.target_network_frequency * config.gradient_steps)
+    n, synced, start = 0, 0.0, time.perf_counter()
     while time.perf_counter() - start < seconds or n < 2:
         dqn.update(replay.sample(config.batch_size))
         n += 1
+        while synced < n * syncs_per_update:
+            dqn.sync_target()
+            synced += 1
     return n / (time.perf_counter() - start)
 
 
@@ -65,6 +72,7 @@ def main() -> None:
     p.add_argument("--update-seconds", type=float, default=10.0, help="time spent measuring updates per agent")
     p.add_argument("--batch-size", type=int, default=None, help="override every agent's batch size")
     p.add_argument("--threads", type=int, default=None, help="torch threads in the learner")
+    p.add_argument("--recipe", default="paper", help="the recipe's values for each agent (paper, lab)")
     args = p.parse_args()
     if args.threads:
         import torch
@@ -73,7 +81,7 @@ def main() -> None:
     rows = []
     for name in args.agents.split(","):
         spec = dict(AGENTS[name])
-        config = DQNConfig.for_agent(spec.pop("agent"), site=args.site, **spec)
+        config = DQNConfig.for_agent(spec.pop("agent"), args.recipe, site=args.site, **spec)
         if args.batch_size:
             config = config.replace(batch_size=args.batch_size)
         agent = make_agent(config, 9 if args.site.startswith("florida") else 7)

@@ -122,13 +122,18 @@ def _batch(agent, observations, seed=0):
     )
 
 
-@pytest.mark.parametrize("options", [{}, {"double_dqn": True, "loss": "huber"}, {"tau": 0.5}])
-def test_update_moves_online_only_until_target_sync(observations, options):
-    config = DQNConfig.for_agent("mlp", learning_rate=1e-3, **options)
+@pytest.mark.parametrize("agent_name, options", [("mlp", {}), ("mlp", {"double_dqn": True, "loss": "huber"}),
+                                                 ("mlp", {"tau": 0.5}), ("lm", {"tau": 0.5})])
+def test_update_moves_online_only_until_target_sync(observations, agent_name, options):
+    config = DQNConfig.for_agent(agent_name, learning_rate=1e-3, **options)
+    if agent_name == "lm":  # the lab's frozen encoder, shared by the target: a soft update must still average all
+        config = config.replace(lm={"mode": "frozen", "pooling": "cls"})
     agent = make_agent(config, 9)
     dqn = DQN(agent, config)
     assert dqn.target_network is not agent.network
-    assert not {id(p) for p in dqn.target_network.parameters()} & {id(p) for p in agent.network.parameters()}
+    shared = {id(p) for p in dqn.target_network.parameters()} & {id(p) for p in agent.network.parameters()}
+    assert not shared if agent_name == "mlp" else shared == {id(p) for p in agent.network.embeddings.parameters()} | {
+        id(p) for p in agent.network.lower.parameters()}
     target_before = {k: v.clone() for k, v in dqn.target_network.state_dict().items()}
     online_before = {k: v.clone() for k, v in agent.network.state_dict().items()}
     stats = dqn.update(_batch(agent, observations))
@@ -141,7 +146,8 @@ def test_update_moves_online_only_until_target_sync(observations, options):
     dqn.sync_target()
     for k, v in dqn.target_network.state_dict().items():
         expected = online[k] if config.tau == 1.0 else target_before[k] + 0.5 * (online[k] - target_before[k])
-        assert torch.allclose(v, expected)
+        assert torch.allclose(v, expected), k
+    assert any(not torch.equal(v, target_before[k]) for k, v in dqn.target_network.state_dict().items())
 
 
 @pytest.mark.parametrize("agent_name", ["mlp", "lm"])

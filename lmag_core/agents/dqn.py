@@ -171,7 +171,16 @@ class DQN:
         self.agent, self.config = agent, config
         self.q_network = agent.network
         self.target_network = agent.make_target()
-        self.optimizer = torch.optim.Adam(agent.trainable_parameters(), lr=config.learning_rate)
+        self.trainable = agent.trainable_parameters()  # collected once: walking the LM's module tree costs ms
+        self.optimizer = torch.optim.Adam(self.trainable, lr=config.learning_rate)
+        # what a soft update moves: the trained tensors only. The LM's frozen encoder (22M weights) is shared
+        # with the target, so averaging it with itself changed nothing and cost more than the rest of an update.
+        self.averaged = [
+            (t, o)
+            for t, o in zip([*self.target_network.parameters(), *self.target_network.buffers()],
+                            [*self.q_network.parameters(), *self.q_network.buffers()], strict=True)
+            if t is not o and t.is_floating_point()
+        ]
         self.updates = 0
 
     def td_target(self, samples: ReplaySamples) -> torch.Tensor:
@@ -217,7 +226,7 @@ class DQN:
         self.optimizer.zero_grad()
         loss.backward()
         if c.grad_clamp is not None:
-            for p in self.agent.trainable_parameters():
+            for p in self.trainable:
                 if p.grad is not None:
                     p.grad.clamp_(-c.grad_clamp, c.grad_clamp)
         self.optimizer.step()
@@ -229,8 +238,6 @@ class DQN:
         if self.config.tau >= 1.0:
             self.target_network.load_state_dict(self.q_network.state_dict())
             return
-        online = self.q_network.state_dict()
         with torch.no_grad():
-            for name, value in self.target_network.state_dict().items():
-                if value.is_floating_point():
-                    value.lerp_(online[name], self.config.tau)
+            for target, online in self.averaged:
+                target.lerp_(online, self.config.tau)
