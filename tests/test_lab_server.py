@@ -37,7 +37,8 @@ def test_make_lab_serves_only_with_its_token(tmp_path):
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         token = None
-        for _ in range(240):  # the URL with the token, as Jupyter prints it
+        deadline = time.monotonic() + 180  # Jupyter starts in ~15 s; a loaded 2-core machine needed over 60
+        while time.monotonic() < deadline:  # the URL with the token, as Jupyter prints it
             found = re.search(rf"http://127\.0\.0\.1:{port}/lab\?token=(\w+)", log.read_text())
             if found:
                 token = found.group(1)
