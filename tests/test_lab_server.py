@@ -19,6 +19,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def accepts(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=2):
+            return True
+    except OSError:
+        return False
+
+
 def status(url: str) -> int:
     try:
         with urllib.request.urlopen(url, timeout=10) as response:
@@ -46,6 +54,9 @@ def test_make_lab_serves_only_with_its_token(tmp_path):
             assert proc.poll() is None, log.read_text()
             time.sleep(0.25)
         assert token, log.read_text()
+        while not accepts(port):  # once, on a loaded machine, the URL was printed before the port took connections
+            assert time.monotonic() < deadline and proc.poll() is None, log.read_text()
+            time.sleep(0.25)
         api = f"http://127.0.0.1:{port}/api/contents"
         assert status(api) == 403  # no token: refused
         assert status(f"{api}?token=wrong{token}") == 403
