@@ -173,9 +173,10 @@ class DQN:
         self.target_network = agent.make_target()
         self.trainable = agent.trainable_parameters()  # collected once: walking the LM's module tree costs ms
         self.optimizer = torch.optim.Adam(self.trainable, lr=config.learning_rate)
-        # what a soft update moves: the trained tensors only. The LM's frozen encoder (22M weights) is shared
-        # with the target, so averaging it with itself changed nothing and cost more than the rest of an update.
-        self.averaged = [
+        # what a sync moves: the tensors the two networks do not share. The LM's frozen encoder (22M weights) is
+        # shared with the target, so copying or averaging it onto itself changed nothing and cost more than the
+        # rest of an update.
+        self.synced = [
             (t, o)
             for t, o in zip([*self.target_network.parameters(), *self.target_network.buffers()],
                             [*self.q_network.parameters(), *self.q_network.buffers()], strict=True)
@@ -235,9 +236,9 @@ class DQN:
 
     def sync_target(self) -> None:
         """Hard copy (tau=1, the paper) or Polyak average of the online weights into the target network."""
-        if self.config.tau >= 1.0:
-            self.target_network.load_state_dict(self.q_network.state_dict())
-            return
         with torch.no_grad():
-            for target, online in self.averaged:
-                target.lerp_(online, self.config.tau)
+            for target, online in self.synced:
+                if self.config.tau >= 1.0:
+                    target.copy_(online)
+                else:
+                    target.lerp_(online, self.config.tau)
