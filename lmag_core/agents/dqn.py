@@ -62,6 +62,7 @@ class DQNConfig(JSONConfig):
     learning_rate: float = 1e-5  # Adam step size
     learning_rate_final: float | None = None  # set: the step size falls linearly to this over lr_decay_updates
     lr_decay_updates: int = 100_000  # updates over which the step size falls to learning_rate_final
+    encoder_lr_scale: float = 1.0  # the LM's trainable encoder layers step at this fraction of the head's rate
     train_frequency: int = 16  # environment steps between updates
     gradient_steps: int = 1  # updates each time one is due (replay ratio = gradient_steps / train_frequency)
     learning_starts: int | None = None  # transitions stored before the first update; None: batch_size
@@ -117,6 +118,8 @@ class DQNConfig(JSONConfig):
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not 0.0 < self.encoder_lr_scale <= 1.0:
+            raise ConfigError(f"encoder_lr_scale must lie in (0, 1], got {self.encoder_lr_scale}")
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"tau must lie in (0, 1], got {self.tau}")
         if not 0.0 <= self.epsilon_min <= self.epsilon_start <= 1.0:
@@ -172,7 +175,7 @@ class DQN:
         self.q_network = agent.network
         self.target_network = agent.make_target()
         self.trainable = agent.trainable_parameters()  # collected once: walking the LM's module tree costs ms
-        self.optimizer = torch.optim.Adam(self.trainable, lr=config.learning_rate)
+        self.optimizer = torch.optim.Adam(self._parameter_groups(), lr=config.learning_rate)
         # what a sync moves: the tensors the two networks do not share. The LM's frozen encoder (22M weights) is
         # shared with the target, so copying or averaging it onto itself changed nothing and cost more than the
         # rest of an update.
@@ -183,6 +186,19 @@ class DQN:
             if t is not o and t.is_floating_point()
         ]
         self.updates = 0
+
+    def _parameter_groups(self) -> list[dict]:
+        """One group (every trainable weight), or the LM's head and its trainable encoder layers apart: a
+        pretrained layer fine-tuned at the head's rate drifts from what it knew (fine-tuning's usual lower rate)."""
+        head = getattr(self.q_network, "head", None)
+        if self.config.encoder_lr_scale == 1.0 or head is None:
+            return [{"params": self.trainable, "lr_scale": 1.0}]
+        in_head = {id(p) for p in head.parameters()}
+        groups = [
+            {"params": [p for p in self.trainable if id(p) in in_head], "lr_scale": 1.0},
+            {"params": [p for p in self.trainable if id(p) not in in_head], "lr_scale": self.config.encoder_lr_scale},
+        ]
+        return [g for g in groups if g["params"]]
 
     def td_target(self, samples: ReplaySamples) -> torch.Tensor:
         c = self.config
@@ -216,7 +232,7 @@ class DQN:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""
         c = self.config
         for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate()
+            group["lr"] = self.learning_rate() * group.get("lr_scale", 1.0)  # checkpoints before lr_scale: 1
         target = self.td_target(samples)
         q = (
             self.agent.q_of(self.q_network, samples.observations)
