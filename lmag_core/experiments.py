@@ -19,12 +19,13 @@ import argparse
 import logging
 import os
 import socket
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from lmag_core.cell import RESULT_FILE, STATES, cell_status, read_result, record_failure, run_cell
-from lmag_core.errors import LmagError
+from lmag_core.errors import ConfigError, LmagError
 from lmag_core.evaluation import to_markdown
 from lmag_core.grid import ROOT, Cell, Grid, load_grid
 from lmag_core.rewards import PRESETS
@@ -51,23 +52,38 @@ def cell_dir(runs_dir: str | Path, cell: Cell) -> Path:
 
 # -- run ------------------------------------------------------------------------------------------------
 def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = None, cpus: int | None = None,
-             results_dir: str | Path | None = RESULTS, echo=print) -> dict[str, dict]:
-    """Run every cell of ``grid`` that is not done; returns each cell's outcome (``state``, ``error``).
+             results_dir: str | Path | None = RESULTS, cells: Sequence[str] | None = None,
+             echo=print) -> dict[str, dict]:
+    """Run every cell of ``grid`` (or of ``cells``, by id) that is not done; returns each one's outcome
+    (``state``, ``error``).
 
-    Writes the grid's table to ``results_dir`` when every cell is done (None: no table).
+    Writes the grid's table to ``results_dir`` when every cell of the grid is done (None: no table).
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
-    todo = [c for c in grid.cells if not (cell_dir(runs_dir, c) / RESULT_FILE).is_file()]
-    outcomes = {c.id: {"state": "done"} for c in grid.cells if c.id not in {t.id for t in todo}}
+    chosen = grid.cells if cells is None else _chosen_cells(grid, cells)
+    todo = [c for c in chosen if not (cell_dir(runs_dir, c) / RESULT_FILE).is_file()]
+    outcomes = {c.id: {"state": "done"} for c in chosen if c.id not in {t.id for t in todo}}
     where = f"the Ray cluster at {address}" if address else f"a local Ray (CPUs: {cpus or os.cpu_count()})"
-    echo(f"{grid.name}: {len(grid.cells)} cells, {len(outcomes)} done, {len(todo)} to run on {where}; "
+    of = "" if cells is None else f" of {len(grid.cells)}"
+    echo(f"{grid.name}: {len(chosen)}{of} cells, {len(outcomes)} done, {len(todo)} to run on {where}; "
          f"run folders in {runs_dir / grid.name}")
     if todo:
         outcomes.update(_run_on_ray(todo, runs_dir, address, cpus, echo))
-    if results_dir is not None and all(o["state"] == "done" for o in outcomes.values()):
+    every_cell_done = all((cell_dir(runs_dir, c) / RESULT_FILE).is_file() for c in grid.cells)
+    if results_dir is not None and every_cell_done:
         csv, md = write_table(grid, runs_dir, results_dir)
         echo(f"table: {csv} and {md.name}")
-    return {c.id: outcomes[c.id] for c in grid.cells}
+    return {c.id: outcomes[c.id] for c in chosen}
+
+
+def _chosen_cells(grid: Grid, ids: Sequence[str]) -> list[Cell]:
+    """The cells of ``grid`` named by ``ids``, in the grid's order; an unknown id fails, listing the grid's."""
+    known = {c.id for c in grid.cells}
+    unknown = [i for i in ids if i not in known]
+    if unknown or not ids:
+        raise ConfigError(f"{grid.name} has no cell {', '.join(map(repr, unknown)) or '(none given)'}; its cells: "
+                          f"{', '.join(c.id for c in grid.cells)} (`lmag experiment status {grid.name}`)")
+    return [c for c in grid.cells if c.id in set(ids)]
 
 
 def _run_on_ray(cells: list[Cell], runs_dir: Path, address: str | None, cpus: int | None, echo) -> dict:
@@ -228,6 +244,8 @@ def add_experiment_parser(commands) -> None:
                    help="a running Ray cluster (ray start --head prints it); the run folders must then be on "
                         "storage every node sees at the same path. Default: a local Ray, stopped afterwards")
     r.add_argument("--cpus", type=int, default=None, help="CPUs of the local Ray (default: this machine's)")
+    r.add_argument("--cells", nargs="+", metavar="CELL", default=None,
+                   help="run only these cells (ids as `lmag experiment status` lists them); default: every cell")
     r.add_argument("--runs-dir", default=str(RUNS), help=runs_help)
     r.add_argument("--results-dir", default=str(RESULTS), help=results_help)
     s = sub.add_parser("status", help="one line per cell: done, running, failed or pending",
@@ -243,13 +261,12 @@ def add_experiment_parser(commands) -> None:
 
 def experiment_command(args: argparse.Namespace) -> int:
     """The handler of ``lmag experiment``: 0 when the asked-for cells are done (run) or always (status, table)."""
-    from lmag_core.errors import ConfigError
-
     grid = load_grid(args.grid)
     if args.action == "run":
         if args.cpus is not None and (args.cpus < 1 or args.address):
             raise ConfigError("--cpus must be a positive integer, and only for a local Ray (not with --address)")
-        outcomes = run_grid(grid, args.runs_dir, address=args.address, cpus=args.cpus, results_dir=args.results_dir)
+        outcomes = run_grid(grid, args.runs_dir, address=args.address, cpus=args.cpus, results_dir=args.results_dir,
+                            cells=args.cells)
         return 0 if all(o["state"] == "done" for o in outcomes.values()) else 1
     if args.action == "status":
         print("\n".join(grid_status(grid, args.runs_dir)))

@@ -224,6 +224,24 @@ def test_tiny_grid_on_local_ray_a_killed_worker_is_run_again_and_resumes(tmp_pat
     assert "`lmag experiment run tiny`" in md and "seeds: 0, 1" in md and TINY[1] in md
 
 
+def test_cells_runs_only_the_named_cells_and_an_unknown_one_is_refused(tmp_path, capsys):
+    runs_dir, results_dir = tmp_path / "runs", tmp_path / "results"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["experiment", "run", "tiny", "--cells", TINY[1], "florida__RF1__lm__seed0", "--runs-dir", str(runs_dir)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "tiny has no cell 'florida__RF1__lm__seed0'" in err and TINY[0] in err
+    assert not runs_dir.exists()  # refused before anything started
+    lines = []
+    outcomes = run_grid(load_grid("tiny"), runs_dir, cpus=1, results_dir=results_dir, cells=[TINY[1]],
+                        echo=lines.append)
+    assert list(outcomes) == [TINY[1]] and outcomes[TINY[1]]["state"] == "done", lines
+    assert lines[0].startswith("tiny: 1 of 2 cells, 0 done, 1 to run")
+    _check_done(runs_dir / "tiny" / TINY[1], 1)
+    assert _lmag_status(runs_dir, capsys) == {TINY[0]: "pending", TINY[1]: "done"}
+    assert not results_dir.exists()  # the grid's table waits for all of its cells
+
+
 def _lmag_status(runs_dir: Path, capsys) -> dict[str, str]:
     capsys.readouterr()
     assert main(["experiment", "status", "tiny", "--runs-dir", str(runs_dir)]) == 0
