@@ -103,47 +103,56 @@ def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, p
     return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
 
 
-# Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, the ablations_mlp grid's cell
-# (results/experiments/ablations_mlp.csv) or a row of results/tables/florida-1982.csv; then the paper's row
+# Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, a grid's cell (results/experiments/<grid>.csv)
+# or a row of results/tables/florida-1982.csv; then the paper's row
 TABLE4_ROWS = (  # (fertilization, irrigation): who decides each input
     ("baseline", "baseline", ("policy", "florida-guideline")),
-    ("baseline", "trained", ("cell", "florida-1982__RF1__mlp-irrigation__seed0")),
-    ("trained", "baseline", ("cell", "florida-1982__RF1__mlp-fertilization__seed0")),
-    ("trained", "trained", ("cell", "florida-1982__RF1__mlp__seed0")),
+    ("baseline", "trained", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-irrigation__seed0")),
+    ("trained", "baseline", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-fertilization__seed0")),
+    ("trained", "trained", ("cell", "ablations_mlp", "florida-1982__RF1__mlp__seed0")),
 )
 NOT_IN_PAPER = "(not in the paper)"
 TABLE5_ROWS = (  # (our agent, the paper's architecture, source)
-    ("MLP 3 x 256", "Three-layer MLP", ("cell", "florida-1982__RF1__mlp__seed0")),
-    ("MLP 5 x 256", "Five-layer MLP", ("cell", "florida-1982__RF1__mlp-5layer__seed0")),
+    ("MLP 3 x 256", "Three-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp__seed0")),
+    ("MLP 5 x 256", "Five-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-5layer__seed0")),
     ("LM: frozen MiniLM, [CLS] head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
-    # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights
-    ("LM: frozen MiniLM with random weights, [CLS] head", NOT_IN_PAPER,
-     ("cell", "florida-1982__RF1__lm-random__seed0")),
+    # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights, with the
+    # shipped LM's recipe and seed (the ablations grid), and with the recipe before demonstrations (150 seasons)
+    ("LM: frozen MiniLM with random weights, [CLS] head (lab recipe)", NOT_IN_PAPER,
+     ("cell", "ablations", "florida-1982__RF1__lm-random__seed0")),
+    ("LM: frozen MiniLM with random weights, [CLS] head (recipe before demonstrations)", NOT_IN_PAPER,
+     ("cell", "ablations_mlp", "florida-1982__RF1__lm-random__seed0")),
 )
 ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
 
 
-def ablation_tables(experiment: pd.DataFrame | None = None, ours: pd.DataFrame | None = None
+def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours: pd.DataFrame | None = None
                     ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The paper's Tables 4 and 5 (florida-1982, RF1) with our rows beside its RF1.
 
-    ``experiment``: the ``ablations_mlp`` grid's table (default: results/experiments/ablations_mlp.csv);
-    ``ours``: florida-1982's policy table (default: results/tables/florida-1982.csv). A cell not run yet
-    has empty numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's pretrained LM
-    row is the shipped LM policy (``seasons``: the season of its best checkpoint), the unpretrained LM a cell.
+    ``experiments``: grid name -> its table (a grid not given: results/experiments/<grid>.csv); ``ours``:
+    florida-1982's policy table (default: results/tables/florida-1982.csv). A cell not run yet has empty
+    numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's pretrained LM row is the
+    shipped LM policy (``seasons``: the season of its best checkpoint), the unpretrained LM rows grid cells.
     """
-    experiment = experiment_table("ablations_mlp") if experiment is None else experiment
+    experiments = dict(experiments or {})
     ours = policy_tables("florida-1982") if ours is None else ours
-    cells = experiment.set_index("cell") if experiment is not None else pd.DataFrame()
     policies = ours.set_index("policy")
 
-    def numbers(source: tuple[str, str]) -> dict:
-        kind, name = source
-        if kind == "cell":
-            if name not in cells.index or cells.loc[name, "state"] != "done":
+    def cells(grid: str) -> pd.DataFrame:
+        if grid not in experiments:
+            experiments[grid] = experiment_table(grid)
+        table = experiments[grid]
+        return table.set_index("cell") if table is not None else pd.DataFrame()
+
+    def numbers(source: tuple[str, ...]) -> dict:
+        if source[0] == "cell":
+            table, name = cells(source[1]), source[2]
+            if name not in table.index or table.loc[name, "state"] != "done":
                 return {}
-            row = cells.loc[name]
+            row = table.loc[name]
             return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": int(row["seasons"])}
+        name = source[1]
         row = policies.loc[name]
         seasons = shipped.entry(name).get("seasons_trained") if shipped.looks_like_name(name) else None
         return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": seasons}
@@ -435,28 +444,34 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
     """Write ``<folder>/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
     table4, table5 = (t.assign(**{c: [f"{v:.0f}" if pd.notna(v) else "" for v in t[c]] for c in ("seasons", "paper_RF1")})
                       for t in ablation_tables())
-    grid = experiment_table("ablations_mlp")
-    made = (f"`lmag experiment run ablations_mlp` (experiments/ablations_mlp.toml), commits "
-            f"{', '.join(sorted({_short(c) for c in grid['commit']}))}" if grid is not None else "not run yet")
+    made = []
+    for name in ("ablations_mlp", "ablations"):
+        grid = experiment_table(name)
+        done = grid.loc[grid["state"] == "done"] if grid is not None else grid
+        made.append(f"`lmag experiment run {name}` (experiments/{name}.toml), commits "
+                    f"{', '.join(sorted({_short(c) for c in done['commit']}))}" if done is not None and len(done)
+                    else f"`{name}` not run yet")
     lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
-             *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {made}", "",
+             *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {'; '.join(made)}", "",
              "Ours: one greedy season on the fixed 1982 weather of each agent's best checkpoint; `seasons`: the "
-             "grid cell's training seasons (150 each, lab recipe, seed 0), or for a shipped policy the season of "
+             "grid cell's training seasons (ablations_mlp: 150 each, lab recipe without demonstrations or advantage "
+             "learning, seed 0; ablations: the lab recipe, 60 minutes), or for a shipped policy the season of "
              "its best checkpoint. The paper's: RF1 "
              "as reported (results/paper/), on Gym-DSSAT's DSSAT build and after ~3,000 seasons.", "",
              "## Table 4: who decides N and who decides water",
-             "", "Our trained agent is the MLP (the paper's is its LM agent, which does not learn in lab time "
-             "here: docs/training.md); `baseline` is the florida guideline's N or irrigation "
+             "", "Our trained agent is the MLP (the paper's is its LM agent: the LM cells of Table 4, 60 minutes "
+             "each in the `ablations` grid, are not run yet); `baseline` is the florida guideline's N or irrigation "
              "(the environment's `fertilization` and `irrigation` modes).", "", _markdown(table4),
              "## Table 5: which Q-network", "",
              "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
              "MiniLM, [CLS] head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
-             "the paper's ResNet rows are not reproduced. The last row, which the paper does not have, tests its "
+             "the paper's ResNet rows are not reproduced. The last two rows, which the paper does not have, test its "
              "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
-             "(`random-minilm`), trained like the grid's other cells without demonstration seasons "
-             "(`demo_seasons = 0`). Its like-for-like pretrained run (the same recipe and seed) had 948.9 by "
-             "season 70 and in 150 seasons (results/recipe_search/learning_curves_before_demos/); the shipped "
-             "LM row above was trained with the lab recipe's 30 demonstration seasons and advantage learning.", "", _markdown(table5)]
+             "(`random-minilm`). The first is trained with the shipped LM's recipe (30 demonstration seasons, "
+             "advantage learning) and seed for the same 60-minute budget, so it compares with the LM row above; "
+             "the second with the recipe before demonstrations and advantage learning, whose pretrained run "
+             "(the same seed) had 948.9 by season 70 and in 150 seasons "
+             "(results/recipe_search/learning_curves_before_demos/).", "", _markdown(table5)]
     path = Path(folder) / "tables_4_5.md"
     runs.write_atomic(path, "\n".join(lines) + "\n")
     return path

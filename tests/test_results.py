@@ -249,7 +249,9 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
             "irrigation_mm": 120.0, "yield_kg_ha": 11000.0, "RF1": 1234.5}
     running = {**done, "cell": "florida-1982__RF1__mlp__seed0", "state": "running", "RF1": 999.0}
     unpretrained = {**done, "cell": "florida-1982__RF1__lm-random__seed0", "RF1": 321.0}
-    table4, table5 = ablation_tables(experiment=pd.DataFrame([done, running, unpretrained]))
+    recipe = {**unpretrained, "seasons": 400, "RF1": 654.0}  # the ablations grid's cell: the shipped LM's recipe
+    table4, table5 = ablation_tables(experiments={"ablations_mlp": pd.DataFrame([done, running, unpretrained]),
+                                                  "ablations": pd.DataFrame([recipe])})
     rows = table4.set_index(["fertilization", "irrigation"])
     assert rows.loc[("baseline", "baseline"), "RF1"] == ours.loc["florida-guideline", "RF1"]
     assert rows.loc[("baseline", "trained"), "RF1"] == 1234.5 and rows.loc[("baseline", "trained"), "seasons"] == 150
@@ -257,11 +259,12 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     assert list(rows["paper_RF1"]) == [984, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
     lm = table5.set_index("paper_architecture").loc["DistilBERT"]
     assert lm["RF1"] == ours.loc["florida-1982/RF1/lm", "RF1"] and lm["paper_RF1"] == 1464
-    random_lm = table5.set_index("paper_architecture").loc[NOT_IN_PAPER]  # the paper has no such row
-    assert random_lm["RF1"] == 321.0 and random_lm["seasons"] == 150 and pd.isna(random_lm["paper_RF1"])
+    random_lm = table5.loc[table5["paper_architecture"] == NOT_IN_PAPER]  # the paper has no such rows
+    assert list(random_lm["RF1"]) == [654.0, 321.0] and list(random_lm["seasons"]) == [400, 150]
+    assert random_lm["paper_RF1"].isna().all() and random_lm["agent"].str.contains("random weights").all()
     committed4, _ = ablation_tables()  # the committed grid table, where it is written
     grid = experiment_table("ablations_mlp")
     if grid is not None:
-        for (_, _, (kind, name)), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
-            if kind == "cell" and name in set(grid.loc[grid["state"] == "done", "cell"]):
-                assert rf1 == grid.set_index("cell").loc[name, "RF1"]
+        for (_, _, source), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
+            if source[0] == "cell" and source[2] in set(grid.loc[grid["state"] == "done", "cell"]):
+                assert rf1 == grid.set_index("cell").loc[source[2], "RF1"]
