@@ -43,9 +43,11 @@ RECIPES: dict[str, dict[str, dict]] = {
         },
         # the greedy return plateaus and swings by ±150 $/ha at a constant 5e-4: anneal to 5e-5 (~300 seasons)
         "mlp": {"learning_rate": 5e-4, "learning_rate_final": 5e-5, "lr_decay_updates": 40_000},
-        # frozen MiniLM, [CLS] head: the features of a state are computed once (when acting) and cached for
-        # every replayed update; the cache holds every state the replay buffer can (1.5 kB each)
-        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "cls", "cache_size": 200_000}},
+        # frozen MiniLM, mean-pooled: the sentence embedding MiniLM was trained to give (its 1_Pooling config:
+        # mean tokens; [CLS] was never trained as a summary), and it learned sooner and higher than [CLS]
+        # (docs/training.md); a state's features are computed once (when acting) and cached for every replayed
+        # update, and the cache holds every state the replay buffer can (1.5 kB each)
+        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
 }
 
