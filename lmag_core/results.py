@@ -115,10 +115,10 @@ NOT_IN_PAPER = "(not in the paper)"
 TABLE5_ROWS = (  # (our agent, the paper's architecture, source)
     ("MLP 3 x 256", "Three-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp__seed0")),
     ("MLP 5 x 256", "Five-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-5layer__seed0")),
-    ("LM: frozen MiniLM, [CLS] head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
+    ("LM: frozen MiniLM, mean-pooled head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
     # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights, with the
     # shipped LM's recipe and seed (the ablations grid), and with the recipe before demonstrations (150 seasons)
-    ("LM: frozen MiniLM with random weights, [CLS] head (lab recipe)", NOT_IN_PAPER,
+    ("LM: frozen MiniLM with random weights, mean-pooled head (lab recipe)", NOT_IN_PAPER,
      ("cell", "ablations", "florida-1982__RF1__lm-random__seed0")),
     ("LM: frozen MiniLM with random weights, [CLS] head (recipe before demonstrations)", NOT_IN_PAPER,
      ("cell", "ablations_mlp", "florida-1982__RF1__lm-random__seed0")),
@@ -464,11 +464,13 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "(the environment's `fertilization` and `irrigation` modes).", "", _markdown(table4),
              "## Table 5: which Q-network", "",
              "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
-             "MiniLM, [CLS] head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
+             "MiniLM, mean-pooled head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
              "the paper's ResNet rows are not reproduced. The last two rows, which the paper does not have, test its "
              "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
              "(`random-minilm`). The first is trained with the shipped LM's recipe (30 demonstration seasons, "
-             "advantage learning) and seed for the same 60-minute budget, so it compares with the LM row above; "
+             "advantage learning) and seed for the same 60-minute budget, so it compares with the LM row above "
+             "(empty until its cell is run: with the recipe's earlier [CLS] head it stayed at the null policy's "
+             "98.9 for 200 seasons, docs/training.md); "
              "the second with the recipe before demonstrations and advantage learning, whose pretrained run "
              "(the same seed) had 948.9 by season 70 and in 150 seasons "
              "(results/recipe_search/learning_curves_before_demos/).", "", _markdown(table5)]
