@@ -188,8 +188,9 @@ class DQN:
         self.updates = 0
 
     def _parameter_groups(self) -> list[dict]:
-        """One group (every trainable weight), or the LM's head and its trainable encoder layers apart: a
-        pretrained layer fine-tuned at the head's rate drifts from what it knew (fine-tuning's usual lower rate)."""
+        """One group (every trainable weight), or the LM's head and its trainable encoder layers apart, the
+        layers at ``encoder_lr_scale`` of the rate: fine-tuning's usual lower rate for pretrained weights
+        (measured, not in the recipe: docs/training.md)."""
         head = getattr(self.q_network, "head", None)
         if self.config.encoder_lr_scale == 1.0 or head is None:
             return [{"params": self.trainable, "lr_scale": 1.0}]
