@@ -78,12 +78,12 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
 
 def _chosen_cells(grid: Grid, ids: Sequence[str]) -> list[Cell]:
     """The cells of ``grid`` named by ``ids``, in the grid's order; an unknown id fails, listing the grid's."""
-    known = {c.id for c in grid.cells}
-    unknown = [i for i in ids if i not in known]
+    wanted = set(ids)
+    unknown = [i for i in ids if i not in {c.id for c in grid.cells}]
     if unknown or not ids:
         raise ConfigError(f"{grid.name} has no cell {', '.join(map(repr, unknown)) or '(none given)'}; its cells: "
                           f"{', '.join(c.id for c in grid.cells)} (`lmag experiment status {grid.name}`)")
-    return [c for c in grid.cells if c.id in set(ids)]
+    return [c for c in grid.cells if c.id in wanted]
 
 
 def _run_on_ray(cells: list[Cell], runs_dir: Path, address: str | None, cpus: int | None, echo) -> dict:

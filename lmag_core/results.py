@@ -445,7 +445,7 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
     table4, table5 = (t.assign(**{c: [f"{v:.0f}" if pd.notna(v) else "" for v in t[c]] for c in ("seasons", "paper_RF1")})
                       for t in ablation_tables())
     made = []
-    for name in ("ablations_mlp", "ablations"):
+    for name in dict.fromkeys(src[1] for *_, src in (*TABLE4_ROWS, *TABLE5_ROWS) if src[0] == "cell"):  # in order
         grid = experiment_table(name)
         done = grid.loc[grid["state"] == "done"] if grid is not None else grid
         made.append(f"`lmag experiment run {name}` (experiments/{name}.toml), commits "
@@ -469,8 +469,8 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
              "(`random-minilm`). The first is trained with the shipped LM's recipe (30 demonstration seasons, "
              "advantage learning) and seed for the same 60-minute budget, so it compares with the LM row above "
-             "(empty until its cell is run: with the recipe's earlier [CLS] head it stayed at the null policy's "
-             "98.9 for 200 seasons, docs/training.md); "
+             "(a run with the recipe's earlier [CLS] head stayed at the null policy's 98.9 for 200 seasons, "
+             "docs/training.md); "
              "the second with the recipe before demonstrations and advantage learning, whose pretrained run "
              "(the same seed) had 948.9 by season 70 and in 150 seasons "
              "(results/recipe_search/learning_curves_before_demos/).", "", _markdown(table5)]
