@@ -10,7 +10,9 @@ policies), the site's guideline and the schedule found for 1982 applied unchange
 - ``generated``: 20 WGEN seasons from environment seeds 20000-20019 (training draws its seasons from other
   environment seeds; the greedy evaluations that pick the best checkpoint use seeds 10000-10002).
 
-Training resumes (runs under ``runs/generalisation/``) and stops at ``--seasons``. Writes
+Training resumes (runs under ``runs/generalisation/``) and stops at ``--seasons``. An agent whose run folder is
+not here but which is shipped (``SHIPPED``: run folders do not outlive a sitting, shipped policies do) is
+evaluated from the shipped policy, not retrained; its manifest entry says how it was trained. Writes
 ``results/generalisation/seasons.csv`` (one row per policy and season), ``meta.json`` (command, commit,
 evaluation time, the trained agents' checkpoints), ``summary.csv`` and ``summary.md`` (mean ± std per weather
 set, medians, season-by-season wins) and prints the summary.
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lmag_core import runs
+from lmag_core import runs, shipped
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.catalog import load_policy
 from lmag_core.dssat.sites import get_site
@@ -46,7 +48,10 @@ RESULTS = ROOT / "results" / "generalisation"
 SITE, REWARD, TRAINING_YEAR = "florida-1982", "RF1", 1982
 GENERATED_SEEDS = range(20000, 20020)
 # label -> (agent, seed): agents trained on generated weather with the lab recipe
-TRAINED = {"mlp (generated weather)": ("mlp", 0)}
+TRAINED = {"mlp (generated weather)": ("mlp", 0), "lm (generated weather)": ("lm", 0)}
+# label -> the shipped policy made from that run (lmag ship), evaluated when the run folder is not here
+SHIPPED = {"mlp (generated weather)": "florida-1982/RF1/mlp-generated",
+           "lm (generated weather)": "florida-1982/RF1/lm-generated"}
 # label -> policy name: what was fitted to 1982 alone, and the guideline
 REFERENCES = {
     "mlp (1982 only)": "florida-1982/RF1/mlp",
@@ -93,18 +98,29 @@ def wins(held: pd.DataFrame, a: str, b: str) -> str:
     return f"{int((pa['return'] > pb['return']).sum())} of {len(pa)}"
 
 
-def trained_meta() -> dict:
+def trained_source(label: str, agent: str, seed: int) -> Path | str | None:
+    """What to evaluate for a generated-weather agent: its run folder, else its shipped policy, else nothing."""
+    if runs.has_checkpoint(run_dir(agent, seed), "best"):
+        return run_dir(agent, seed)
+    return SHIPPED[label] if SHIPPED[label] in shipped.names() else None
+
+
+def trained_meta(policies: dict) -> dict:
     """Per generated-weather agent: its run, best checkpoint, seasons trained and training minutes."""
     meta = {}
-    for label, (agent, seed) in TRAINED.items():
-        folder = run_dir(agent, seed)
-        if not runs.has_checkpoint(folder, "best"):
-            continue
-        best = json.loads((folder / "best.json").read_text())
-        episodes = runs.read_log(folder)
-        meta[label] = {"run": str(folder.relative_to(ROOT)), "checkpoint": best["checkpoint"],
-                       "best_at_seasons": best.get("episodes_done"), "seasons_trained": len(episodes),
-                       "training_minutes": round(episodes[-1]["elapsed_s"] / 60, 1) if episodes else None}
+    for label in TRAINED:
+        source = policies.get(label)
+        if isinstance(source, str):  # shipped: the manifest keeps the run's name and its best checkpoint
+            entry = shipped.entry(source)
+            meta[label] = {"run": f"{entry['source']['run']} (shipped as {source})",
+                           "checkpoint": entry["source"]["checkpoint"], "best_at_seasons": entry["seasons_trained"],
+                           "seasons_trained": entry["source"]["config"]["episodes"], "training_minutes": None}
+        elif source is not None:
+            best = json.loads((source / "best.json").read_text())
+            episodes = runs.read_log(source)
+            meta[label] = {"run": str(source.relative_to(ROOT)), "checkpoint": best["checkpoint"],
+                           "best_at_seasons": best.get("episodes_done"), "seasons_trained": len(episodes),
+                           "training_minutes": round(episodes[-1]["elapsed_s"] / 60, 1) if episodes else None}
     return meta
 
 
@@ -131,7 +147,8 @@ def write_summary() -> str:
         "- trained on generated weather (lab recipe, seed 0; best checkpoint by the mean greedy return on 3 "
         "validation seasons, env seeds 10000-10002): "
         + "; ".join(f"`{label}`: {m['run']}, {m['checkpoint']} (best at season {m['best_at_seasons']} of "
-                    f"{m['seasons_trained']}, {m['training_minutes']} min of training)"
+                    f"{m['seasons_trained']}"
+                    + (f", {m['training_minutes']} min of training)" if m["training_minutes"] is not None else ")")
                     for label, m in meta["trained"].items()),
         "",
         to_markdown(table, index=False),
@@ -142,8 +159,12 @@ def write_summary() -> str:
         medians = held.groupby("policy", sort=False)["return"].median()
         lines += [f"On the {set_name}: median RF1 return " + ", ".join(f"{p} {m:.0f}" for p, m in medians.items())
                   + "; seasons in which the first policy's return beat the second's:", ""]
-        for a in list(meta["policies"])[:3]:
+        agents = [p for p in meta["policies"] if p not in ("1982 schedule", "guideline")]
+        for a in agents:
             for b in ("1982 schedule", "guideline"):
+                lines.append(f"- {a} vs {b}: {wins(held, a, b)}")
+        for a, b in (("lm (generated weather)", "mlp (generated weather)"), ("lm (1982 only)", "mlp (1982 only)")):
+            if a in agents and b in agents:  # the paper's question, on weather neither agent trained on
                 lines.append(f"- {a} vs {b}: {wins(held, a, b)}")
         lines.append("")
     text = "\n".join(lines)
@@ -154,7 +175,7 @@ def write_summary() -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seasons", type=int, default=150, help="training seasons per agent (default 150)")
-    p.add_argument("--no-train", action="store_true", help="only evaluate the runs there are")
+    p.add_argument("--no-train", action="store_true", help="only evaluate (the runs there are, else the shipped agents)")
     p.add_argument("--summary-only", action="store_true", help="only rewrite the summary from seasons.csv")
     args = p.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -162,10 +183,11 @@ def main() -> None:
     if not args.summary_only:
         policies = {}
         for label, (agent, seed) in TRAINED.items():
-            if not args.no_train:
+            shipped_only = not runs.is_run_folder(run_dir(agent, seed)) and SHIPPED[label] in shipped.names()
+            if not args.no_train and not shipped_only:
                 train_cell(agent, seed, args.seasons)
-            if runs.has_checkpoint(run_dir(agent, seed), "best"):
-                policies[label] = run_dir(agent, seed)
+            if (source := trained_source(label, agent, seed)) is not None:
+                policies[label] = source
         policies.update(REFERENCES)
         started = time.time()
         with one_torch_thread():
@@ -181,7 +203,7 @@ def main() -> None:
                 "commit": commit, "seasons": len(seasons), "evaluation_minutes": round((time.time() - started) / 60, 1),
                 "policies": {label: str(Path(p).relative_to(ROOT)) if isinstance(p, Path) else p
                              for label, p in policies.items()},
-                "trained": trained_meta()}
+                "trained": trained_meta(policies)}
         (RESULTS / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     print(write_summary())
 
