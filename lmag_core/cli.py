@@ -25,8 +25,10 @@ run's settings: flags that would change them are refused, and ``--episodes`` set
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import logging
 import os
+import shlex
 import sys
 import warnings
 from contextlib import nullcontext
@@ -329,12 +331,26 @@ def _evaluate(args) -> int:
             table = noise_study(policy, TABLE6_NOISE, repeats=args.episodes, site=site, weather=args.weather,
                                 seed=args.seed, reward=args.reward or "RF1", distribution=args.distribution,
                                 max_episode_steps=args.max_episode_steps, mode=mode)
-            _write(table, args, to_markdown(table))
+            _write(table, args, _noise_header(args, policy.name) + to_markdown(table))
             return 0
         result = evaluate(policy, site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
                           reward=args.reward, mode=mode, max_episode_steps=args.max_episode_steps, name=name)
     _write(result.summary, args, result.to_markdown(), frame=result.episodes)
     return 0
+
+
+def _noise_header(args, name: str) -> str:
+    """What made a noise table, above it in its Markdown (the command, the commit, the seasons behind each row)."""
+    from lmag_core.shipping import checkout_commit
+
+    options = [("--policy", args.policy), ("--site", args.site), ("--weather", args.weather),
+               ("--noise", args.noise), ("--episodes", args.episodes), ("--seed", args.seed),
+               ("--reward", args.reward), ("--distribution", args.distribution)]
+    command = "lmag evaluate" + "".join(f" {flag} {shlex.quote(str(v))}" for flag, v in options if v is not None)
+    return (f"# Table 6, measurement noise: {name}\n\n- command: `{command}`\n- commit: "
+            f"{checkout_commit() or 'unknown'}\n- date: {dt.date.today().isoformat()}\n- each row: {args.episodes} "
+            f"greedy season(s) from seed {args.seed}, {args.distribution} noise on what the agent observes; "
+            "`decrease_pct` against the row without noise\n\n")
 
 
 def _baseline(args) -> int:

@@ -93,3 +93,6 @@ def test_evaluate_noise_table6(tmp_path, capsys):
     assert "| combined |" in out and "decrease_pct" in out
     table = pd.read_csv(tmp_path / "noise.csv", index_col=0)
     assert len(table) == 11 and (table["decrease_pct"] == 0).all()  # the null policy ignores observations
+    header = (tmp_path / "noise.md").read_text().splitlines()[:4]  # the file says what made it
+    assert header[0] == "# Table 6, measurement noise: null"
+    assert "lmag evaluate --policy null --site florida --noise table6 --episodes 1 --seed 0" in header[2]
