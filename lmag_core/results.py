@@ -468,9 +468,10 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
              "the paper's ResNet rows are not reproduced. The last two rows, which the paper does not have, test its "
              "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
              "(`random-minilm`). The first is trained with the shipped LM's recipe (30 demonstration seasons, "
-             "advantage learning) and seed for the same 60-minute budget, so it compares with the LM row above "
-             "(a run with the recipe's earlier [CLS] head stayed at the null policy's 98.9 for 200 seasons, "
-             "docs/training.md); "
+             "advantage learning) and seed for the 60-minute budget the LM row's run had (that run stopped at 45.6 "
+             "minutes, on reaching 90 % of the best schedule): the random encoder first beat the guideline at season "
+             "155, the pretrained seeds at 65 and 70, and its medians per window of seasons are 90-500 $/ha lower "
+             "(docs/training.md, where a run with the recipe's earlier [CLS] head stays at the null policy's 98.9); "
              "the second with the recipe before demonstrations and advantage learning, whose pretrained run "
              "(the same seed) had 948.9 by season 70 and in 150 seasons "
              "(results/recipe_search/learning_curves_before_demos/).", "", _markdown(table5)]
