@@ -8,6 +8,7 @@ every policy its manifest lists, the season its results row records.
 import contextlib
 import io
 import json
+import re
 import shutil
 
 import numpy as np
@@ -213,7 +214,8 @@ def test_the_package_registry_is_within_budget_and_lists_every_file():
 def test_load_policy_and_the_cli_know_shipped_names(capsys):
     assert {MLP, LM} <= set(policy_names())
     assert load_policy(MLP).name == MLP and load_policy(MLP, name="mine").name == "mine"
-    with pytest.raises(UnknownPolicyError, match=r"shipped: florida-1982/RF1/lm, florida-1982/RF1/mlp"):
+    listed = re.escape(f"shipped: {', '.join(shipped.names())} (")  # every shipped name, sorted, in one line
+    with pytest.raises(UnknownPolicyError, match=listed):
         load_policy("florida-1982/RF9/mlp")
     assert main(["evaluate", "--policy", MLP]) == 0
     row = shipped.entry(MLP)["results"]
