@@ -98,10 +98,10 @@ def wins(held: pd.DataFrame, a: str, b: str) -> str:
     return f"{int((pa['return'] > pb['return']).sum())} of {len(pa)}"
 
 
-def trained_source(label: str, agent: str, seed: int) -> Path | str | None:
+def trained_source(label: str, folder: Path) -> Path | str | None:
     """What to evaluate for a generated-weather agent: its run folder, else its shipped policy, else nothing."""
-    if runs.has_checkpoint(run_dir(agent, seed), "best"):
-        return run_dir(agent, seed)
+    if runs.has_checkpoint(folder, "best"):
+        return folder
     return SHIPPED[label] if SHIPPED[label] in shipped.names() else None
 
 
@@ -136,6 +136,9 @@ def write_summary() -> str:
     table.columns = ["weather", "policy", "seasons", "RF1 return ($/ha)", "N (kg/ha)", "irrigation (mm)",
                      "yield (kg/ha)"]
     years = [y for y in get_site(SITE).historical_years() if y != TRAINING_YEAR]
+    if not years:  # the years come from the weather files, so without them the summary would list none
+        raise SystemExit(f"no UFGA weather files for {SITE}: set LMAG_DSSAT_DATA to DSSAT's public files "
+                         "(make does, from ../shared/dssat) or run `lmag data download`")
     lines = [
         "# Generalisation: Florida RF1 agents on weather they were not trained on",
         "",
@@ -183,10 +186,11 @@ def main() -> None:
     if not args.summary_only:
         policies = {}
         for label, (agent, seed) in TRAINED.items():
-            shipped_only = not runs.is_run_folder(run_dir(agent, seed)) and SHIPPED[label] in shipped.names()
-            if not args.no_train and not shipped_only:
+            folder = run_dir(agent, seed)
+            # resume a run that is here; start one only where no shipped policy stands for it
+            if not args.no_train and (runs.is_run_folder(folder) or SHIPPED[label] not in shipped.names()):
                 train_cell(agent, seed, args.seasons)
-            if (source := trained_source(label, agent, seed)) is not None:
+            if (source := trained_source(label, folder)) is not None:
                 policies[label] = source
         policies.update(REFERENCES)
         started = time.time()

@@ -78,8 +78,8 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
 
 def _chosen_cells(grid: Grid, ids: Sequence[str]) -> list[Cell]:
     """The cells of ``grid`` named by ``ids``, in the grid's order; an unknown id fails, listing the grid's."""
-    wanted = set(ids)
-    unknown = [i for i in ids if i not in {c.id for c in grid.cells}]
+    known, wanted = {c.id for c in grid.cells}, set(ids)
+    unknown = [i for i in ids if i not in known]
     if unknown or not ids:
         raise ConfigError(f"{grid.name} has no cell {', '.join(map(repr, unknown)) or '(none given)'}; its cells: "
                           f"{', '.join(c.id for c in grid.cells)} (`lmag experiment status {grid.name}`)")
