@@ -428,6 +428,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(1, f"lmag {args.command}: error: {err}\n")
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader went away (`lmag ... | head`): stop quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush cannot fail again
+        return 141
     finally:
         warnings.showwarning = show
         log.removeHandler(notes)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from lmag_core.cell import RESULT_FILE, STATES, cell_status, read_result, record_failure, run_cell
+from lmag_core.cell import RESULT_FILE, STATES, CellStatus, cell_status, read_result, record_failure, run_cell
 from lmag_core.errors import ConfigError, LmagError
 from lmag_core.evaluation import to_markdown
 from lmag_core.grid import ROOT, Cell, Grid, load_grid
@@ -69,7 +69,8 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
          f"run folders in {runs_dir / grid.name}")
     if todo:
         outcomes.update(_run_on_ray(todo, runs_dir, address, cpus, echo))
-    every_cell_done = all((cell_dir(runs_dir, c) / RESULT_FILE).is_file() for c in grid.cells)
+    recorded = recorded_rows(grid, results_dir) if results_dir is not None else {}
+    every_cell_done = all((cell_dir(runs_dir, c) / RESULT_FILE).is_file() or c.id in recorded for c in grid.cells)
     if results_dir is not None and every_cell_done:
         csv, md = write_table(grid, runs_dir, results_dir)
         echo(f"table: {csv} and {md.name}")
@@ -153,23 +154,55 @@ def _fmt(value: float | None) -> str:
 
 
 # -- status ---------------------------------------------------------------------------------------------
-def grid_status(grid: Grid, runs_dir: str | Path = RUNS) -> list[str]:
-    """One line per cell: state, seasons, best return so far, and the evaluation or the error."""
+def grid_status(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path = RESULTS) -> list[str]:
+    """One line per cell: state, seasons, best return so far, and the evaluation or the error.
+
+    A cell with no run folder here but a done row in the grid's table in ``results_dir`` is done (recorded).
+    """
     width = max(len(c.id) for c in grid.cells)
+    recorded = recorded_rows(grid, results_dir)
     lines = []
     for cell in grid.cells:
-        s = cell_status(cell_dir(runs_dir, cell))
+        folder = cell_dir(runs_dir, cell)
+        if not folder.exists() and cell.id in recorded:
+            row = recorded[cell.id]
+            s = CellStatus("done", int(row["seasons"]), None,
+                           f"evaluation return {_fmt(row['return'])} after {int(row['seasons'])} seasons, "
+                           f"recorded in {_shown_path(Path(results_dir) / (grid.name + '.csv'))} (no run folder here)")
+        else:
+            s = cell_status(folder)
         lines.append(f"{s.state:<8} {cell.id:<{width}}  {s.seasons:>5} seasons  best return {_fmt(s.best_return):>8}"
                      + (f"  {s.detail}" if s.detail else ""))
     return lines
 
 
 # -- table ----------------------------------------------------------------------------------------------
-def grid_table(grid: Grid, runs_dir: str | Path = RUNS) -> pd.DataFrame:
-    """One row per cell: its axis values, seed, state, seasons, minutes, metrics, commit and command."""
+def recorded_rows(grid: Grid, results_dir: str | Path = RESULTS) -> dict[str, dict]:
+    """The done rows of the grid's table already in ``results_dir`` (cell id -> row), this grid's command only."""
+    path = Path(results_dir) / f"{grid.name}.csv"
+    if not path.is_file():
+        return {}
+    table = pd.read_csv(path)
+    if not {"cell", "state", "command"} <= set(table.columns):
+        return {}
+    done = table[(table["state"] == "done") & (table["command"] == grid.command)]
+    return {row["cell"]: row for row in done.to_dict("records")}
+
+
+def grid_table(grid: Grid, runs_dir: str | Path = RUNS, recorded: dict[str, dict] | None = None) -> pd.DataFrame:
+    """One row per cell: its axis values, seed, state, seasons, minutes, metrics, commit and command.
+
+    A cell whose run folder is not here (a fresh clone: ``runs/`` is not committed) keeps its row from
+    ``recorded`` (:func:`recorded_rows`), so writing the table again does not lose cells run in earlier sittings;
+    a run folder that is here always wins.
+    """
     rows = []
+    recorded = recorded or {}
     for cell in grid.cells:
         folder = cell_dir(runs_dir, cell)
+        if not folder.exists() and cell.id in recorded:
+            rows.append(recorded[cell.id])
+            continue
         status = cell_status(folder)
         row = {"cell": cell.id, **cell.values, "seed": cell.seed, "state": status.state, "seasons": status.seasons}
         if status.state == "done":
@@ -188,7 +221,9 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     """``<results_dir>/<grid>.csv`` and ``.md`` (the command, commits, seeds and evaluation above the table)."""
     results_dir = Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
-    table = grid_table(grid, runs_dir)
+    recorded = recorded_rows(grid, results_dir)
+    table = grid_table(grid, runs_dir, recorded)
+    kept = [c.id for c in grid.cells if c.id in recorded and not cell_dir(runs_dir, c).exists()]
     csv, md = results_dir / f"{grid.name}.csv", results_dir / f"{grid.name}.md"
     table.to_csv(csv, index=False)
     e = grid.cells[0].evaluation
@@ -200,12 +235,14 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     shown = shown.astype(object).where(shown.notna(), "-")  # a cell not done has no metrics yet
     done = int((table["state"] == "done").sum())
     weather = e.weather or "the site's default"
+    kept_line = (f"- kept from the table written before (no run folder in {_shown_path(Path(runs_dir))}): "
+                 f"{', '.join(kept)}\n" if kept else "")
     md.write_text(
         f"# Experiment grid `{grid.name}`\n\n{grid.description}\n\n"
         f"- command: `{grid.command}` (grid file `{_shown_path(grid.path)}`)\n"
         f"- commit: {', '.join(f'`{c}`' for c in commits) or 'not recorded'}\n"
         f"- seeds: {', '.join(map(str, grid.seeds))}\n"
-        f"- cells: {len(table)} ({done} done)\n"
+        f"- cells: {len(table)} ({done} done)\n{kept_line}"
         f"- evaluation: greedy, the {e.checkpoint} checkpoint, {e.episodes} season(s) from seed {e.seed}, "
         f"{weather} weather; `return` is under the cell's reward, RF1-RF5 under each "
         "preset; minutes: training and evaluation wall clock\n\n" + to_markdown(shown.set_index("cell")))
@@ -252,6 +289,7 @@ def add_experiment_parser(commands) -> None:
                        description="The state of each cell, read from its run folder.")
     s.add_argument("grid", help=grid_help)
     s.add_argument("--runs-dir", default=str(RUNS), help=runs_help)
+    s.add_argument("--results-dir", default=str(RESULTS), help=results_help)
     t = sub.add_parser("table", help="write results/experiments/<grid>.csv and .md from the cells done so far",
                        description="The grid's table from the cells' result.json files.")
     t.add_argument("grid", help=grid_help)
@@ -269,7 +307,7 @@ def experiment_command(args: argparse.Namespace) -> int:
                             cells=args.cells)
         return 0 if all(o["state"] == "done" for o in outcomes.values()) else 1
     if args.action == "status":
-        print("\n".join(grid_status(grid, args.runs_dir)))
+        print("\n".join(grid_status(grid, args.runs_dir, args.results_dir)))
         return 0
     csv, md = write_table(grid, args.runs_dir, args.results_dir)
     print(f"table: {csv} and {md.name}")
@@ -277,4 +315,4 @@ def experiment_command(args: argparse.Namespace) -> int:
 
 
 __all__ = ["RESULTS", "RUNS", "STATES", "RayClusterError", "add_experiment_parser", "cell_dir", "experiment_command",
-           "grid_status", "grid_table", "run_grid", "write_table"]
+           "grid_status", "grid_table", "recorded_rows", "run_grid", "write_table"]

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.cell import FAILED_FILE, RESULT_FILE, cell_status, run_cell
 from lmag_core.cli import main
 from lmag_core.errors import ConfigError
-from lmag_core.experiments import cell_dir, grid_status, run_grid
+from lmag_core.experiments import cell_dir, grid_status, run_grid, write_table
 from lmag_core.grid import load_grid
 from lmag_core.rewards import PRESETS
 
@@ -241,10 +242,23 @@ def test_cells_runs_only_the_named_cells_and_an_unknown_one_is_refused(tmp_path,
     assert _lmag_status(runs_dir, capsys) == {TINY[0]: "pending", TINY[1]: "done"}
     assert not results_dir.exists()  # the grid's table waits for all of its cells
 
+    # a fresh clone has the committed table but no runs/: writing the table again keeps the done row
+    write_table(load_grid("tiny"), runs_dir, results_dir)
+    written = pd.read_csv(results_dir / "tiny.csv")
+    assert list(written["state"]) == ["pending", "done"]
+    shutil.move(runs_dir / "tiny" / TINY[1], tmp_path / "moved")
+    assert _lmag_status(runs_dir, capsys, results_dir) == {TINY[0]: "pending", TINY[1]: "done"}
+    write_table(load_grid("tiny"), runs_dir, results_dir)
+    pd.testing.assert_frame_equal(pd.read_csv(results_dir / "tiny.csv"), written)
+    assert f"kept from the table written before (no run folder in {runs_dir}): {TINY[1]}\n" in (
+        results_dir / "tiny.md").read_text()
+    assert _lmag_status(runs_dir, capsys, tmp_path / "elsewhere")[TINY[1]] == "pending"  # no table there
 
-def _lmag_status(runs_dir: Path, capsys) -> dict[str, str]:
+
+def _lmag_status(runs_dir: Path, capsys, results_dir: Path | None = None) -> dict[str, str]:
     capsys.readouterr()
-    assert main(["experiment", "status", "tiny", "--runs-dir", str(runs_dir)]) == 0
+    where = ["--results-dir", str(results_dir)] if results_dir is not None else []
+    assert main(["experiment", "status", "tiny", "--runs-dir", str(runs_dir), *where]) == 0
     lines = capsys.readouterr().out.splitlines()
     return {line.split()[1]: line.split()[0] for line in lines}
 
