@@ -31,6 +31,8 @@ def encode(n_kg_ha: float, irrigation_mm: float) -> int:
     return 5 * j + i
 
 
+NOTHING = encode(0.0, 0.0)  # the action "no N, no water"
+
 def decode_amounts(action) -> tuple[float, float]:
     """(nitrogen, irrigation) of a Gym-DSSAT-style dict action ``{'anfer': kg N/ha, 'amir': mm}``."""
     try:

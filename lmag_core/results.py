@@ -105,23 +105,28 @@ def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, p
 
 # Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, a grid's cell (results/experiments/<grid>.csv)
 # or a row of results/tables/florida-1982.csv; then the paper's row
-TABLE4_ROWS = (  # (fertilization, irrigation): who decides each input
-    ("baseline", "baseline", ("policy", "florida-guideline")),
-    ("baseline", "trained", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-irrigation__seed0")),
-    ("trained", "baseline", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-fertilization__seed0")),
-    ("trained", "trained", ("cell", "ablations_mlp", "florida-1982__RF1__mlp__seed0")),
+LM_CELL = "florida-1982__RF1__lm{}__seed0"  # the ablations grid's LM cells: the lab recipe, 60 minutes
+OLD_MLP_CELL = "florida-1982__RF1__mlp{}__seed0"  # the ablations_mlp grid's: the recipe before demonstrations
+TABLE4_ROWS = (  # (agent, fertilization, irrigation, source): who decides each input
+    ("guideline", "baseline", "baseline", ("policy", "florida-guideline")),
+    ("LM", "baseline", "trained", ("cell", "ablations", LM_CELL.format("-irrigation"))),
+    ("LM", "trained", "baseline", ("cell", "ablations", LM_CELL.format("-fertilization"))),
+    ("LM", "trained", "trained", ("cell", "ablations", LM_CELL.format(""))),
+    ("MLP (recipe before demonstrations)", "baseline", "trained", ("cell", "ablations_mlp", OLD_MLP_CELL.format("-irrigation"))),
+    ("MLP (recipe before demonstrations)", "trained", "baseline",
+     ("cell", "ablations_mlp", OLD_MLP_CELL.format("-fertilization"))),
+    ("MLP (recipe before demonstrations)", "trained", "trained", ("cell", "ablations_mlp", OLD_MLP_CELL.format(""))),
 )
 NOT_IN_PAPER = "(not in the paper)"
-TABLE5_ROWS = (  # (our agent, the paper's architecture, source)
-    ("MLP 3 x 256", "Three-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp__seed0")),
-    ("MLP 5 x 256", "Five-layer MLP", ("cell", "ablations_mlp", "florida-1982__RF1__mlp-5layer__seed0")),
-    ("LM: frozen MiniLM, mean-pooled head (florida-1982/RF1/lm)", "DistilBERT", ("policy", "florida-1982/RF1/lm")),
+TABLE5_ROWS = (  # (our agent, the paper's architecture, source): one grid, one recipe
+    ("MLP 3 x 256", "Three-layer MLP", ("cell", "ablations", "florida-1982__RF1__mlp-3layer__seed0")),
+    ("MLP 5 x 256", "Five-layer MLP", ("cell", "ablations", "florida-1982__RF1__mlp-5layer__seed0")),
+    ("LM: frozen MiniLM, mean-pooled head", "DistilBERT", ("cell", "ablations", LM_CELL.format(""))),
     # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights, with the
-    # shipped LM's recipe and seed (the ablations grid), and with the recipe before demonstrations (150 seasons)
-    ("LM: frozen MiniLM with random weights, mean-pooled head (lab recipe)", NOT_IN_PAPER,
-     ("cell", "ablations", "florida-1982__RF1__lm-random__seed0")),
+    # lab recipe (the ablations grid), and with the recipe before demonstrations (150 seasons)
+    ("LM: frozen MiniLM with random weights, mean-pooled head", NOT_IN_PAPER, ("cell", "ablations", LM_CELL.format("-random"))),
     ("LM: frozen MiniLM with random weights, [CLS] head (recipe before demonstrations)", NOT_IN_PAPER,
-     ("cell", "ablations_mlp", "florida-1982__RF1__lm-random__seed0")),
+     ("cell", "ablations_mlp", LM_CELL.format("-random"))),
 )
 ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
 
@@ -132,8 +137,9 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
 
     ``experiments``: grid name -> its table (a grid not given: results/experiments/<grid>.csv); ``ours``:
     florida-1982's policy table (default: results/tables/florida-1982.csv). A cell not run yet has empty
-    numbers. Table 4's agent is the MLP here (the paper's is its LM agent); Table 5's pretrained LM row is the
-    shipped LM policy (``seasons``: the season of its best checkpoint), the unpretrained LM rows grid cells.
+    numbers. Table 4 has the LM agent's rows (the paper's agent, the ``ablations`` grid) and the MLP's (the
+    ``ablations_mlp`` grid, an earlier recipe), ``agent`` saying which; Table 5's rows are the ``ablations``
+    grid's cells (one recipe) and the earlier recipe's unpretrained LM.
     """
     experiments = dict(experiments or {})
     ours = policy_tables("florida-1982") if ours is None else ours
@@ -159,11 +165,11 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
 
     paper4 = pd.read_csv(PAPER / "table4_ablation.csv").set_index(["fertilization", "irrigation"])["RF1"]
     paper5 = pd.read_csv(PAPER / "table5_architectures.csv").set_index("architecture")["RF1"]
-    table4 = pd.DataFrame([{"fertilization": f, "irrigation": w, **numbers(source), "paper_RF1": paper4[(f, w)]}
-                           for f, w, source in TABLE4_ROWS])
+    table4 = pd.DataFrame([{"agent": agent, "fertilization": f, "irrigation": w, **numbers(source),
+                            "paper_RF1": paper4[(f, w)]} for agent, f, w, source in TABLE4_ROWS])
     table5 = pd.DataFrame([{"agent": label, "paper_architecture": arch, **numbers(source),
                             "paper_RF1": paper5.get(arch, math.nan)} for label, arch, source in TABLE5_ROWS])
-    return (table4.reindex(columns=["fertilization", "irrigation", *ABLATION_COLUMNS]),
+    return (table4.reindex(columns=["agent", "fertilization", "irrigation", *ABLATION_COLUMNS]),
             table5.reindex(columns=["agent", "paper_architecture", *ABLATION_COLUMNS]))
 
 

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from . import runs, shipped
-from .actions import encode
+from .actions import NOTHING
 from .catalog import load_policy
 from .env import DSSATMaizeEnv
 from .policy import MANUAL, Decision
@@ -208,7 +208,6 @@ class Season:
 
 # The columns of management_days: the decision day and its state's dap and date, the amounts, the margins.
 MANAGEMENT_COLUMNS = ("day", "dap", "date", "n_kg_ha", "irrigation_mm", "q_margin_vs_nothing", "q_margin_vs_next_best")
-NOTHING = encode(0.0, 0.0)  # the action "no N, no water"
 
 
 def management_days(season: Season, reward_scale: float | None = None) -> pd.DataFrame:

@@ -54,7 +54,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lmag_core import runs
-from lmag_core.actions import N_ACTIONS
+from lmag_core.actions import N_ACTIONS, NOTHING
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
@@ -395,11 +395,21 @@ def random_actions(rng: np.random.Generator, n: int, config: DQNConfig) -> np.nd
 
 
 def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   config: DQNConfig) -> np.ndarray:
-    """collect: ε-greedy actions for all environments, from one batched Q-network forward."""
+                   config: DQNConfig, skipping: np.ndarray | None = None) -> np.ndarray:
+    """collect: ε-greedy actions for all environments, from one batched Q-network forward.
+
+    ``skipping`` (with ``config.explore_skip_days``): days each environment still holds an exploring
+    'nothing'; updated in place. Such a day does nothing, and a new exploring 'nothing' holds for n days.
+    """
     n = len(states)
     explore = rng.random(n) < epsilon
     randoms = random_actions(rng, n, config)
+    if skipping is not None and config.explore_skip_days is not None:
+        held = skipping > 0
+        skipping[held] -= 1
+        starts = explore & ~held & (randoms == NOTHING)
+        skipping[starts] = np.minimum(rng.zipf(2.0, size=int(starts.sum())), config.explore_skip_days) - 1
+        explore, randoms = explore | held, np.where(held, NOTHING, randoms)
     greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
     return np.where(explore, randoms, greedy).astype(np.int64)
 
@@ -488,11 +498,13 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
         demos.start_season(i)
     windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
+    skipping = np.zeros(config.n_envs, dtype=np.int64)  # days left of an exploring stretch of 'nothing'
     try:
         while state.episodes_done < config.episodes:
             # 1. collect
             epsilon = config.epsilon(state.episodes_done, state.global_step)
-            actions = select_actions(agent, states, epsilon, rng, config)
+            skipping[resetting] = 0  # a stretch ends with its season
+            actions = select_actions(agent, states, epsilon, rng, config, skipping)
             actions = demos.actions(observations, actions, ~resetting, rng, lambda n: random_actions(rng, n, config))
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
             next_observations = split_batch(next_obs)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from lmag_core import DSSATMaizeEnv
+from lmag_core.actions import NOTHING
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import make_agent, split_batch
@@ -68,6 +69,33 @@ def observations():
         out.append(obs)
     env.close()
     return out
+
+
+class AlwaysIrrigates:
+    """Greedy Q-values that always pick 'irrigate 6 mm', so every stretch of 'nothing' is exploration's."""
+
+    def q_values_batch(self, states: np.ndarray) -> np.ndarray:
+        q = np.zeros((len(states), 25), dtype=np.float32)
+        q[:, 5] = 1.0
+        return q
+
+
+def _stretches_of_nothing(config: DQNConfig, skipping: np.ndarray | None, days: int = 20_000) -> list[int]:
+    rng, states = np.random.default_rng(0), np.zeros((4, 9), dtype=np.float32)
+    actions = np.stack([select_actions(AlwaysIrrigates(), states, 0.05, rng, config, skipping) for _ in range(days)])
+    return [len(r) for env in actions.T for r in "".join("0" if a == NOTHING else "x" for a in env).split("x") if r]
+
+
+def test_an_exploring_nothing_is_held_for_zipf_distributed_stretches():
+    """explore_skip_days: an exploring 'nothing' is held for n ~ Zipf(2) days, capped; without it, for one day."""
+    held = _stretches_of_nothing(DQNConfig.for_agent("mlp", "lab", explore_skip_days=30), np.zeros(4, dtype=np.int64))
+    counts = np.bincount(held)
+    assert counts[1] > counts[2] > counts[3] > counts[5] > 0 and 30 <= max(held) < 60  # draws can abut
+    assert 0.3 < np.mean(np.array(held) > 1) < 0.5  # Zipf(2): P(n > 1) = 1 - 6/π² = 0.39
+    lab, counter = DQNConfig.for_agent("mlp", "lab"), np.zeros(4, dtype=np.int64)
+    plain = _stretches_of_nothing(lab, counter)
+    assert (counter == 0).all() and np.mean(np.array(plain) > 1) < 0.1  # two exploring days in a row: rare
+    assert plain == _stretches_of_nothing(lab, None)  # off, the counter changes nothing: the same draws as before
 
 
 @pytest.mark.parametrize("agent", ["mlp", "lm"])

@@ -245,26 +245,30 @@ def test_the_generalisation_study_covers_every_held_out_season_and_its_summary_i
 
 def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     ours = policy_tables("florida-1982").set_index("policy")
-    done = {"cell": "florida-1982__RF1__mlp-irrigation__seed0", "state": "done", "seasons": 150, "n_kg_ha": 360.0,
+    done = {"cell": "florida-1982__RF1__lm-irrigation__seed0", "state": "done", "seasons": 150, "n_kg_ha": 360.0,
             "irrigation_mm": 120.0, "yield_kg_ha": 11000.0, "RF1": 1234.5}
-    running = {**done, "cell": "florida-1982__RF1__mlp__seed0", "state": "running", "RF1": 999.0}
-    unpretrained = {**done, "cell": "florida-1982__RF1__lm-random__seed0", "RF1": 321.0}
-    recipe = {**unpretrained, "seasons": 400, "RF1": 654.0}  # the ablations grid's cell: the shipped LM's recipe
-    table4, table5 = ablation_tables(experiments={"ablations_mlp": pd.DataFrame([done, running, unpretrained]),
-                                                  "ablations": pd.DataFrame([recipe])})
-    rows = table4.set_index(["fertilization", "irrigation"])
-    assert rows.loc[("baseline", "baseline"), "RF1"] == ours.loc["florida-guideline", "RF1"]
-    assert rows.loc[("baseline", "trained"), "RF1"] == 1234.5 and rows.loc[("baseline", "trained"), "seasons"] == 150
-    assert rows[["RF1"]].loc[[("trained", "trained"), ("trained", "baseline")]].isna().all().all()  # not done
-    assert list(rows["paper_RF1"]) == [984, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
-    lm = table5.set_index("paper_architecture").loc["DistilBERT"]
-    assert lm["RF1"] == ours.loc["florida-1982/RF1/lm", "RF1"] and lm["paper_RF1"] == 1464
-    random_lm = table5.loc[table5["paper_architecture"] == NOT_IN_PAPER]  # the paper has no such rows
-    assert list(random_lm["RF1"]) == [654.0, 321.0] and list(random_lm["seasons"]) == [400, 150]
-    assert random_lm["paper_RF1"].isna().all() and random_lm["agent"].str.contains("random weights").all()
-    committed4, _ = ablation_tables()  # the committed grid table, where it is written
-    grid = experiment_table("ablations_mlp")
-    if grid is not None:
-        for (_, _, source), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
-            if source[0] == "cell" and source[2] in set(grid.loc[grid["state"] == "done", "cell"]):
-                assert rf1 == grid.set_index("cell").loc[source[2], "RF1"]
+    running = {**done, "cell": "florida-1982__RF1__lm__seed0", "state": "running", "RF1": 999.0}
+    random_lm = {**done, "cell": "florida-1982__RF1__lm-random__seed0", "seasons": 400, "RF1": 654.0}
+    mlp = {**done, "cell": "florida-1982__RF1__mlp-3layer__seed0", "seasons": 500, "RF1": 1400.0}
+    old_mlp = {**done, "cell": "florida-1982__RF1__mlp-irrigation__seed0", "RF1": 1111.0}
+    old_random = {**done, "cell": "florida-1982__RF1__lm-random__seed0", "RF1": 321.0}
+    table4, table5 = ablation_tables(experiments={"ablations": pd.DataFrame([done, running, random_lm, mlp]),
+                                                  "ablations_mlp": pd.DataFrame([old_mlp, old_random])})
+    rows = table4.set_index(["agent", "fertilization", "irrigation"])
+    assert rows.loc[("guideline", "baseline", "baseline"), "RF1"] == ours.loc["florida-guideline", "RF1"]
+    assert rows.loc[("LM", "baseline", "trained"), "RF1"] == 1234.5 and rows.loc[("LM", "baseline", "trained"), "seasons"] == 150
+    assert rows.loc[[("LM", "trained", "trained"), ("LM", "trained", "baseline")], "RF1"].isna().all()  # not done
+    old = "MLP (recipe before demonstrations)"
+    assert rows.loc[(old, "baseline", "trained"), "RF1"] == 1111.0 and pd.isna(rows.loc[(old, "trained", "trained"), "RF1"])
+    assert list(table4["paper_RF1"]) == [984, 1376, 1157, 1464, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
+    by_arch = table5.set_index("paper_architecture")
+    assert by_arch.loc["Three-layer MLP", "RF1"] == 1400.0 and by_arch.loc["Three-layer MLP", "paper_RF1"] == 1425
+    assert pd.isna(by_arch.loc["DistilBERT", "RF1"]) and by_arch.loc["DistilBERT", "paper_RF1"] == 1464  # running
+    unpretrained = table5.loc[table5["paper_architecture"] == NOT_IN_PAPER]  # the paper has no such rows
+    assert list(unpretrained["RF1"]) == [654.0, 321.0] and list(unpretrained["seasons"]) == [400, 150]
+    assert unpretrained["paper_RF1"].isna().all() and unpretrained["agent"].str.contains("random weights").all()
+    committed4, _ = ablation_tables()  # the committed grid tables, where they are written
+    for (_, _, _, source), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
+        grid = experiment_table(source[1]) if source[0] == "cell" else None
+        if grid is not None and source[2] in set(grid.loc[grid["state"] == "done", "cell"]):
+            assert rf1 == grid.set_index("cell").loc[source[2], "RF1"]

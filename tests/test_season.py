@@ -7,10 +7,9 @@ import pytest
 from conftest import needs_data
 
 from lmag_core import shipped
-from lmag_core.actions import decode
+from lmag_core.actions import NOTHING, decode
 from lmag_core.season import (
     MANAGEMENT_COLUMNS,
-    NOTHING,
     Season,
     management_days,
     rewards_beaten,

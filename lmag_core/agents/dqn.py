@@ -78,6 +78,9 @@ class DQNConfig(JSONConfig):
     epsilon_decay_steps: int | None = None  # set: ε falls linearly to epsilon_min over this many env steps
     explore_n_prob: float | None = None  # set: a random action applies N with this probability (else uniform)
     explore_w_prob: float | None = None  # set: a random action irrigates with this probability (else uniform)
+    # set: a random 'nothing' is held for n days, n ~ Zipf(2) up to this (ε-z-greedy, Dabney et al. 2021, for
+    # omissions only): exploring leaves out whole stretches of the greedy schedule's applications
+    explore_skip_days: int | None = None
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
     demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.baselines); None: the site's
@@ -141,6 +144,8 @@ class DQNConfig(JSONConfig):
         for name in ("explore_n_prob", "explore_w_prob"):
             if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must lie in [0, 1] or be None, got {getattr(self, name)}")
+        if self.explore_skip_days is not None and int(self.explore_skip_days) < 1:
+            raise ConfigError(f"explore_skip_days must be a positive integer or None, got {self.explore_skip_days!r}")
         if self.epsilon_decay_steps is not None and self.epsilon_decay_steps < 1:
             raise ConfigError(f"epsilon_decay_steps must be a positive integer or None, got {self.epsilon_decay_steps}")
 
