@@ -61,16 +61,25 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
     chosen = grid.cells if cells is None else _chosen_cells(grid, cells)
-    todo = [c for c in chosen if not (cell_dir(runs_dir, c) / RESULT_FILE).is_file()]
-    outcomes = {c.id: {"state": "done"} for c in chosen if c.id not in {t.id for t in todo}}
+    recorded = recorded_rows(grid, results_dir) if results_dir is not None else {}
+
+    def done(c: Cell) -> bool:  # a done row in the table counts where no run folder is here (a fresh clone)
+        folder = cell_dir(runs_dir, c)
+        return (folder / RESULT_FILE).is_file() or (not folder.exists() and c.id in recorded)
+
+    todo = [c for c in chosen if not done(c)]
+    outcomes = {c.id: {"state": "done"} for c in chosen if done(c)}
+    kept = [c.id for c in chosen if done(c) and not cell_dir(runs_dir, c).exists()]
     where = f"the Ray cluster at {address}" if address else f"a local Ray (CPUs: {cpus or os.cpu_count()})"
     of = "" if cells is None else f" of {len(grid.cells)}"
     echo(f"{grid.name}: {len(chosen)}{of} cells, {len(outcomes)} done, {len(todo)} to run on {where}; "
          f"run folders in {runs_dir / grid.name}")
+    if kept:
+        echo(f"done as recorded in {_shown_path(Path(results_dir) / (grid.name + '.csv'))} (no run folder here; "
+             f"delete a row to train that cell again): {', '.join(kept)}")
     if todo:
         outcomes.update(_run_on_ray(todo, runs_dir, address, cpus, echo))
-    recorded = recorded_rows(grid, results_dir) if results_dir is not None else {}
-    every_cell_done = all((cell_dir(runs_dir, c) / RESULT_FILE).is_file() or c.id in recorded for c in grid.cells)
+    every_cell_done = all(done(c) for c in grid.cells)
     if results_dir is not None and every_cell_done:
         csv, md = write_table(grid, runs_dir, results_dir)
         echo(f"table: {csv} and {md.name}")

@@ -253,6 +253,12 @@ def test_cells_runs_only_the_named_cells_and_an_unknown_one_is_refused(tmp_path,
     assert f"kept from the table written before (no run folder in {runs_dir}): {TINY[1]}\n" in (
         results_dir / "tiny.md").read_text()
     assert _lmag_status(runs_dir, capsys, tmp_path / "elsewhere")[TINY[1]] == "pending"  # no table there
+    # ... and running it again does not train the recorded cell a second time
+    lines.clear()
+    outcomes = run_grid(load_grid("tiny"), runs_dir, cpus=1, results_dir=results_dir, cells=[TINY[1]],
+                        echo=lines.append)
+    assert outcomes == {TINY[1]: {"state": "done"}} and not (runs_dir / "tiny" / TINY[1]).exists()
+    assert lines[0].startswith("tiny: 1 of 2 cells, 1 done, 0 to run") and TINY[1] in lines[1], lines
 
 
 def _lmag_status(runs_dir: Path, capsys, results_dir: Path | None = None) -> dict[str, str]:
