@@ -460,27 +460,26 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
     lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
              *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {'; '.join(made)}", "",
              "Ours: one greedy season on the fixed 1982 weather of each agent's best checkpoint; `seasons`: the "
-             "grid cell's training seasons (ablations_mlp: 150 each, lab recipe without demonstrations or advantage "
-             "learning, seed 0; ablations: the lab recipe, 60 minutes), or for a shipped policy the season of "
-             "its best checkpoint. The paper's: RF1 "
-             "as reported (results/paper/), on Gym-DSSAT's DSSAT build and after ~3,000 seasons.", "",
+             "grid cell's training seasons (ablations: the lab recipe, seed 0, 20 minutes an MLP cell and 60 an LM "
+             "cell, on this 2-core CPU with two or three cells at a time, so a cell's minutes bought fewer seasons "
+             "than alone; ablations_mlp: 150 seasons each, the lab recipe before demonstrations and advantage "
+             "learning, seed 0). The paper's: RF1 as reported (results/paper/), on Gym-DSSAT's DSSAT build and after "
+             "~3,000 seasons. A row with no numbers: its cell has not run (`lmag experiment status <grid>`).", "",
              "## Table 4: who decides N and who decides water",
-             "", "Our trained agent is the MLP (the paper's is its LM agent: the LM cells of Table 4, 60 minutes "
-             "each in the `ablations` grid, are not run yet); `baseline` is the florida guideline's N or irrigation "
-             "(the environment's `fertilization` and `irrigation` modes).", "", _markdown(table4),
+             "", "`LM` is the paper's agent here (frozen MiniLM, mean-pooled head, the `ablations` grid); the MLP "
+             "rows are the earlier recipe's (`ablations_mlp`), kept for the comparison; `baseline` is the florida "
+             "guideline's N or irrigation (the environment's `fertilization` and `irrigation` modes).", "",
+             _markdown(table4),
              "## Table 5: which Q-network", "",
-             "The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is the shipped LM policy (frozen "
-             "MiniLM, mean-pooled head), trained on this CPU: no DistilBERT weights are here and there is no GPU, and "
-             "the paper's ResNet rows are not reproduced. The last two rows, which the paper does not have, test its "
-             "claim that pretrained language knowledge helps: the lab LM agent on MiniLM with random weights "
-             "(`random-minilm`). The first is trained with the shipped LM's recipe (30 demonstration seasons, "
-             "advantage learning) and seed for the 60-minute budget the LM row's run had (that run stopped at 45.6 "
-             "minutes, on reaching 90 % of the best schedule): the random encoder first beat the guideline at season "
-             "155, the pretrained seeds at 65 and 70, and its medians per window of seasons are 90-500 $/ha lower "
-             "(docs/training.md, where a run with the recipe's earlier [CLS] head stays at the null policy's 98.9); "
-             "the second with the recipe before demonstrations and advantage learning, whose pretrained run "
-             "(the same seed) had 948.9 by season 70 and in 150 seasons "
-             "(results/recipe_search/learning_curves_before_demos/).", "", _markdown(table5)]
+             "Every row but the last is a cell of the `ablations` grid: one recipe (lab), one seed, the budgets "
+             "above. The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is frozen MiniLM with a "
+             "mean-pooled head trained on this CPU (no DistilBERT weights are here and there is no GPU), and the "
+             "paper's ResNet rows are not reproduced. The rows the paper does not have test its claim that "
+             "pretrained language knowledge helps: the same LM agent on MiniLM with seeded random weights "
+             "(`random-minilm`), with the lab recipe and, last, with the recipe before demonstrations and a [CLS] "
+             "head (`ablations_mlp`; its pretrained run, the same seed, had 948.9 by season 70: "
+             "results/recipe_search/learning_curves_before_demos/). docs/training.md compares the curves.", "",
+             _markdown(table5)]
     path = Path(folder) / "tables_4_5.md"
     runs.write_atomic(path, "\n".join(lines) + "\n")
     return path
