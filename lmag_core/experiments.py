@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from lmag_core import runs
 from lmag_core.cell import RESULT_FILE, STATES, CellStatus, cell_status, read_result, record_failure, run_cell
 from lmag_core.errors import ConfigError, LmagError
 from lmag_core.evaluation import to_markdown
@@ -235,6 +236,7 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     kept = [c.id for c in grid.cells if c.id in recorded and not cell_dir(runs_dir, c).exists()]
     csv, md = results_dir / f"{grid.name}.csv", results_dir / f"{grid.name}.md"
     table.to_csv(csv, index=False)
+    curves = write_curves(grid, runs_dir, results_dir)
     e = grid.cells[0].evaluation
     commits = sorted({_short_commit(c) for c in table["commit"].dropna() if c})
     shown = table.drop(columns=["command", "stopped", "train_minutes"]).rename(columns={
@@ -254,8 +256,28 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
         f"- cells: {len(table)} ({done} done)\n{kept_line}"
         f"- evaluation: greedy, the {e.checkpoint} checkpoint, {e.episodes} season(s) from seed {e.seed}, "
         f"{weather} weather; `return` is under the cell's reward, RF1-RF5 under each "
-        "preset; minutes: training and evaluation wall clock\n\n" + to_markdown(shown.set_index("cell")))
+        "preset; minutes: training and evaluation wall clock\n"
+        f"- learning curves (greedy return by season and minute, one row per evaluation): `{curves.name}`\n\n"
+        + to_markdown(shown.set_index("cell")))
     return csv, md
+
+
+def write_curves(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path = RESULTS) -> Path:
+    """``<results_dir>/<grid>_curves.csv``: each cell's learning curve (:func:`lmag_core.results.run_curve`)
+    with its ``cell`` id; a cell with no run folder here keeps the rows the file already had, as the table does."""
+    from lmag_core.results import run_curve
+
+    path = Path(results_dir) / f"{grid.name}_curves.csv"
+    before = pd.read_csv(path) if path.is_file() else pd.DataFrame(columns=["cell"])
+    frames = []
+    for cell in grid.cells:
+        folder = cell_dir(runs_dir, cell)
+        curve = run_curve(folder) if (folder / runs.CONFIG_FILE).is_file() else before[before["cell"] == cell.id]
+        if len(curve):
+            frames.append(curve.assign(cell=cell.id))
+    table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["cell"])
+    table[["cell", *(c for c in table.columns if c != "cell")]].to_csv(path, index=False)
+    return path
 
 
 def _short_commit(commit: object) -> object:
@@ -324,4 +346,4 @@ def experiment_command(args: argparse.Namespace) -> int:
 
 
 __all__ = ["RESULTS", "RUNS", "STATES", "RayClusterError", "add_experiment_parser", "cell_dir", "experiment_command",
-           "grid_status", "grid_table", "recorded_rows", "run_grid", "write_table"]
+           "grid_status", "grid_table", "recorded_rows", "run_grid", "write_curves", "write_table"]

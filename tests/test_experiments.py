@@ -246,10 +246,13 @@ def test_cells_runs_only_the_named_cells_and_an_unknown_one_is_refused(tmp_path,
     write_table(load_grid("tiny"), runs_dir, results_dir)
     written = pd.read_csv(results_dir / "tiny.csv")
     assert list(written["state"]) == ["pending", "done"]
+    curves = pd.read_csv(results_dir / "tiny_curves.csv")  # the done cell's curve; the pending one has none
+    assert set(curves["cell"]) == {TINY[1]} and curves["seasons"].max() <= EPISODES and curves["return"].notna().all()
     shutil.move(runs_dir / "tiny" / TINY[1], tmp_path / "moved")
     assert _lmag_status(runs_dir, capsys, results_dir) == {TINY[0]: "pending", TINY[1]: "done"}
     write_table(load_grid("tiny"), runs_dir, results_dir)
     pd.testing.assert_frame_equal(pd.read_csv(results_dir / "tiny.csv"), written)
+    pd.testing.assert_frame_equal(pd.read_csv(results_dir / "tiny_curves.csv"), curves)
     assert f"kept from the table written before (no run folder in {runs_dir}): {TINY[1]}\n" in (
         results_dir / "tiny.md").read_text()
     assert _lmag_status(runs_dir, capsys, tmp_path / "elsewhere")[TINY[1]] == "pending"  # no table there
