@@ -62,22 +62,21 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
     chosen = grid.cells if cells is None else _chosen_cells(grid, cells)
-    recorded = recorded_rows(grid, results_dir) if results_dir is not None else {}
+    kept = kept_cells(grid, runs_dir, recorded_rows(grid, results_dir)) if results_dir is not None else {}
 
-    def done(c: Cell) -> bool:  # a done row in the table counts where no run folder is here (a fresh clone)
-        folder = cell_dir(runs_dir, c)
-        return (folder / RESULT_FILE).is_file() or (not folder.exists() and c.id in recorded)
+    def done(c: Cell) -> bool:
+        return c.id in kept or (cell_dir(runs_dir, c) / RESULT_FILE).is_file()
 
     todo = [c for c in chosen if not done(c)]
     outcomes = {c.id: {"state": "done"} for c in chosen if done(c)}
-    kept = [c.id for c in chosen if done(c) and not cell_dir(runs_dir, c).exists()]
+    shown_kept = [c.id for c in chosen if c.id in kept]
     where = f"the Ray cluster at {address}" if address else f"a local Ray (CPUs: {cpus or os.cpu_count()})"
     of = "" if cells is None else f" of {len(grid.cells)}"
     echo(f"{grid.name}: {len(chosen)}{of} cells, {len(outcomes)} done, {len(todo)} to run on {where}; "
          f"run folders in {runs_dir / grid.name}")
-    if kept:
+    if shown_kept:
         echo(f"done as recorded in {_shown_path(Path(results_dir) / (grid.name + '.csv'))} (no run folder here; "
-             f"delete a row to train that cell again): {', '.join(kept)}")
+             f"delete a row to train that cell again): {', '.join(shown_kept)}")
     if todo:
         outcomes.update(_run_on_ray(todo, runs_dir, address, cpus, echo))
     every_cell_done = all(done(c) for c in grid.cells)
@@ -170,12 +169,12 @@ def grid_status(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     A cell with no run folder here but a done row in the grid's table in ``results_dir`` is done (recorded).
     """
     width = max(len(c.id) for c in grid.cells)
-    recorded = recorded_rows(grid, results_dir)
+    kept = kept_cells(grid, runs_dir, recorded_rows(grid, results_dir))
     lines = []
     for cell in grid.cells:
         folder = cell_dir(runs_dir, cell)
-        if not folder.exists() and cell.id in recorded:
-            row = recorded[cell.id]
+        if cell.id in kept:
+            row = kept[cell.id]
             s = CellStatus("done", int(row["seasons"]), None,
                            f"evaluation return {_fmt(row['return'])} after {int(row['seasons'])} seasons, "
                            f"recorded in {_shown_path(Path(results_dir) / (grid.name + '.csv'))} (no run folder here)")
@@ -199,6 +198,12 @@ def recorded_rows(grid: Grid, results_dir: str | Path = RESULTS) -> dict[str, di
     return {row["cell"]: row for row in done.to_dict("records")}
 
 
+def kept_cells(grid: Grid, runs_dir: str | Path, recorded: dict[str, dict]) -> dict[str, dict]:
+    """The cells whose row comes from ``recorded`` (:func:`recorded_rows`): done there, and no run folder here
+    (a fresh clone has the committed results/ but no runs/). A run folder that is here always wins."""
+    return {c.id: recorded[c.id] for c in grid.cells if c.id in recorded and not cell_dir(runs_dir, c).exists()}
+
+
 def grid_table(grid: Grid, runs_dir: str | Path = RUNS, recorded: dict[str, dict] | None = None) -> pd.DataFrame:
     """One row per cell: its axis values, seed, state, seasons, minutes, metrics, commit and command.
 
@@ -207,11 +212,11 @@ def grid_table(grid: Grid, runs_dir: str | Path = RUNS, recorded: dict[str, dict
     a run folder that is here always wins.
     """
     rows = []
-    recorded = recorded or {}
+    kept = kept_cells(grid, runs_dir, recorded or {})
     for cell in grid.cells:
         folder = cell_dir(runs_dir, cell)
-        if not folder.exists() and cell.id in recorded:
-            rows.append(recorded[cell.id])
+        if cell.id in kept:
+            rows.append(kept[cell.id])
             continue
         status = cell_status(folder)
         row = {"cell": cell.id, **cell.values, "seed": cell.seed, "state": status.state, "seasons": status.seasons}
@@ -233,7 +238,7 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     results_dir.mkdir(parents=True, exist_ok=True)
     recorded = recorded_rows(grid, results_dir)
     table = grid_table(grid, runs_dir, recorded)
-    kept = [c.id for c in grid.cells if c.id in recorded and not cell_dir(runs_dir, c).exists()]
+    kept = list(kept_cells(grid, runs_dir, recorded))
     csv, md = results_dir / f"{grid.name}.csv", results_dir / f"{grid.name}.md"
     table.to_csv(csv, index=False)
     curves = write_curves(grid, runs_dir, results_dir)
@@ -346,4 +351,4 @@ def experiment_command(args: argparse.Namespace) -> int:
 
 
 __all__ = ["RESULTS", "RUNS", "STATES", "RayClusterError", "add_experiment_parser", "cell_dir", "experiment_command",
-           "grid_status", "grid_table", "recorded_rows", "run_grid", "write_curves", "write_table"]
+           "grid_status", "grid_table", "kept_cells", "recorded_rows", "run_grid", "write_curves", "write_table"]
