@@ -5,7 +5,9 @@ environment workers, evaluates greedily on the site's fixed weather every ``eval
 run when its greedy return reaches 90 % of the best-schedule reference or when its time budget is spent.
 Run folders live under ``runs/learning_curves/`` and an unfinished run is resumed, so the benchmark can be
 spread over several sittings; each finished run leaves ``done.json`` there (a run that stopped at a smaller
-budget is resumed when a larger one is asked for).
+budget is resumed when a larger one is asked for). A cell with no run folder here (``runs/`` is not committed)
+whose rows are in the committed ``curves.csv`` counts as done, as in ``lmag experiment run``: on a fresh clone
+the benchmark prints the committed medians without training, and deleting a cell's rows trains it again.
 
 Writes ``results/learning_curves/curves.csv`` (one row per greedy evaluation), ``references.csv``, ``summary.csv`` and
 ``figure2.png`` (return vs minutes, with the baseline and the best-schedule reference as lines), and prints,
@@ -84,6 +86,23 @@ def first(curve: pd.DataFrame, threshold: float) -> tuple[float, float]:
     return float(hit["minutes"].iloc[0]), float(hit["seasons"].iloc[0])
 
 
+def cell_curves(recorded: pd.DataFrame, agent: str, site: str, seed: int) -> pd.DataFrame:
+    """The committed curve rows of one cell (empty when it has none)."""
+    if recorded.empty:
+        return recorded
+    return recorded[(recorded["agent"] == agent) & (recorded["site"] == site) & (recorded["seed"] == seed)]
+
+
+def summary_row(curve: pd.DataFrame, agent: str, site: str, seed: int, reference: dict) -> dict:
+    """Best return, length, and the first minutes and seasons at the baseline and at 90 % of one run's curve."""
+    target = FRACTION * reference["best_schedule"]
+    beat, near = first(curve, reference["baseline"]), first(curve, target)
+    return {"agent": agent, "site": site, "seed": seed, "baseline": reference["baseline"], "target": target,
+            "best_return": float(curve["return"].max()), "minutes_run": float(curve["minutes"].iloc[-1]),
+            "seasons_run": int(curve["seasons"].iloc[-1]), "minutes_to_beat_baseline": beat[0],
+            "seasons_to_beat_baseline": beat[1], "minutes_to_90pct": near[0], "seasons_to_90pct": near[1]}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--only", choices=list(AGENTS), help="one agent only")
@@ -94,37 +113,41 @@ def main() -> None:
     args = p.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     RESULTS.mkdir(parents=True, exist_ok=True)
+    # A cell with no run folder here (a fresh clone: runs/ is not committed) but with rows in the committed
+    # curves.csv counts as done, as `lmag experiment run` treats its recorded cells: deleting its rows trains it
+    # again. The files are rewritten for every cell, so a run of some cells keeps the others' rows.
+    recorded = pd.read_csv(RESULTS / "curves.csv") if (RESULTS / "curves.csv").is_file() else pd.DataFrame()
     references = {site: {"baseline": baseline_return(site), "best_schedule": BEST_SCHEDULE[site]}
-                  for site in args.sites}
+                  for site in BEST_SCHEDULE}
     pd.DataFrame([{"site": site, "reward": REWARD, "baseline": get_site(site).baseline,
                    "baseline_return": ref["baseline"], "best_schedule_return": ref["best_schedule"]}
                   for site, ref in references.items()]).to_csv(RESULTS / "references.csv", index=False)
-    curves, rows = [], []
+    curves, rows, kept = [], [], []
     for agent, (seeds, budget) in AGENTS.items():
-        if args.only and agent != args.only:
-            continue
-        for site in args.sites:
+        for site in BEST_SCHEDULE:
             target = FRACTION * references[site]["best_schedule"]
             for seed in range(seeds[site]):
-                if args.seeds is not None and seed not in args.seeds:
-                    continue
+                chosen = ((args.only is None or agent == args.only) and site in args.sites
+                          and (args.seeds is None or seed in args.seeds))
                 run_dir = RUNS / f"{site}__{agent}__{seed}"
-                if not args.no_train:
-                    start = time.time()
-                    run_cell(agent, site, seed, budget * args.budget_scale, target)
-                    print(f"{site} {agent} seed {seed}: {time.time() - start:.0f} s this sitting", flush=True)
-                curve = run_curve(run_dir) if runs.is_run_folder(run_dir) else None
-                if curve is None or curve.empty or (curve["curve"] != "greedy").any():
-                    continue  # not started, or no greedy evaluation yet
-                curve = curve.drop(columns="curve")
+                committed = cell_curves(recorded, agent, site, seed)
+                if runs.is_run_folder(run_dir) or committed.empty:
+                    if chosen and not args.no_train:
+                        start = time.time()
+                        run_cell(agent, site, seed, budget * args.budget_scale, target)
+                        print(f"{site} {agent} seed {seed}: {time.time() - start:.0f} s this sitting", flush=True)
+                    curve = run_curve(run_dir) if runs.is_run_folder(run_dir) else None
+                    if curve is None or curve.empty or (curve["curve"] != "greedy").any():
+                        continue  # not started, or no greedy evaluation yet
+                    curve = curve.drop(columns="curve")
+                else:
+                    curve = committed
+                    kept += [f"{site} {agent} seed {seed}"] if chosen else []
                 curves.append(curve)
-                beat = first(curve, references[site]["baseline"])
-                near = first(curve, target)
-                rows.append({"agent": agent, "site": site, "seed": seed, "baseline": references[site]["baseline"],
-                             "target": target, "best_return": float(curve["return"].max()),
-                             "minutes_run": float(curve["minutes"].iloc[-1]), "seasons_run": int(curve["seasons"].iloc[-1]),
-                             "minutes_to_beat_baseline": beat[0], "seasons_to_beat_baseline": beat[1],
-                             "minutes_to_90pct": near[0], "seasons_to_90pct": near[1]})
+                rows.append(summary_row(curve, agent, site, seed, references[site]))
+    if kept:
+        print(f"done as recorded in {RESULTS.relative_to(ROOT)}/curves.csv (no run folder here; delete a cell's "
+              f"rows to train it again): {', '.join(kept)}")
     if not rows:
         print("no runs yet")
         return
@@ -132,14 +155,15 @@ def main() -> None:
     summary = pd.DataFrame(rows)
     summary.to_csv(RESULTS / "summary.csv", index=False)
     print(summary.to_string(index=False))
-    for (agent, site), group in summary.groupby(["agent", "site"]):
+    for (agent, site), group in summary.groupby(["agent", "site"], sort=False):
         def median(column: str, group: pd.DataFrame = group) -> float:  # never got there: infinitely late
             return statistics.median(v if v == v else float("inf") for v in group[column])
 
         print(f"{agent} {site}: median minutes to beat the baseline {median('minutes_to_beat_baseline'):.1f}, "
               f"to 90% of the best schedule {median('minutes_to_90pct'):.1f}; median seasons "
               f"{median('seasons_to_beat_baseline'):.0f} / {median('seasons_to_90pct'):.0f} "
-              f"(best greedy return {group['best_return'].max():.1f}; over {len(group)} seeds)")
+              f"(best greedy return: median {group['best_return'].median():.1f}, highest {group['best_return'].max():.1f}; "
+              f"over {len(group)} seeds)")
     plot(pd.concat(curves), references)
 
 
