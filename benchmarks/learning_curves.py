@@ -34,12 +34,12 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.baselines import make_baseline
 from lmag_core.dssat.sites import get_site
 from lmag_core.evaluation import evaluate
-from lmag_core.results import run_curve
+from lmag_core.results import LEARNING_CURVES, learning_curves, run_curve
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "learning_curves"
-RESULTS = ROOT / "results" / "learning_curves"
+RESULTS = LEARNING_CURVES  # results/learning_curves, the folder lmag_core.results reads
 REWARD = "RF1"
 FRACTION = 0.9  # a run stops at this share of the best-schedule return
 # Best open-loop schedules found by a black-box search (~6,000 whole-season evaluations on the 25-action
@@ -86,13 +86,6 @@ def first(curve: pd.DataFrame, threshold: float) -> tuple[float, float]:
     return float(hit["minutes"].iloc[0]), float(hit["seasons"].iloc[0])
 
 
-def cell_curves(recorded: pd.DataFrame, agent: str, site: str, seed: int) -> pd.DataFrame:
-    """The committed curve rows of one cell (empty when it has none)."""
-    if recorded.empty:
-        return recorded
-    return recorded[(recorded["agent"] == agent) & (recorded["site"] == site) & (recorded["seed"] == seed)]
-
-
 def summary_row(curve: pd.DataFrame, agent: str, site: str, seed: int, reference: dict) -> dict:
     """Best return, length, and the first minutes and seasons at the baseline and at 90 % of one run's curve."""
     target = FRACTION * reference["best_schedule"]
@@ -116,7 +109,7 @@ def main() -> None:
     # A cell with no run folder here (a fresh clone: runs/ is not committed) but with rows in the committed
     # curves.csv counts as done, as `lmag experiment run` treats its recorded cells: deleting its rows trains it
     # again. The files are rewritten for every cell, so a run of some cells keeps the others' rows.
-    recorded = pd.read_csv(RESULTS / "curves.csv") if (RESULTS / "curves.csv").is_file() else pd.DataFrame()
+    recorded = learning_curves()[0]
     references = {site: {"baseline": baseline_return(site), "best_schedule": BEST_SCHEDULE[site]}
                   for site in BEST_SCHEDULE}
     pd.DataFrame([{"site": site, "reward": REWARD, "baseline": get_site(site).baseline,
@@ -130,7 +123,8 @@ def main() -> None:
                 chosen = ((args.only is None or agent == args.only) and site in args.sites
                           and (args.seeds is None or seed in args.seeds))
                 run_dir = RUNS / f"{site}__{agent}__{seed}"
-                committed = cell_curves(recorded, agent, site, seed)
+                committed = recorded[(recorded["agent"] == agent) & (recorded["site"] == site)
+                                     & (recorded["seed"] == seed)]
                 if runs.is_run_folder(run_dir) or committed.empty:
                     if chosen and not args.no_train:
                         start = time.time()
