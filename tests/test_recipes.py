@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
+import torch
 
 from lmag_core import DSSATMaizeEnv
 from lmag_core.actions import NOTHING
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.agents.policy import make_agent, split_batch
+from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
 from lmag_core.catalog import load_policy
@@ -155,3 +156,40 @@ def test_demonstration_settings_are_checked():
         DQNConfig(demo_epsilon=1.5)
     with pytest.raises(ConfigError, match="demo_seasons must be"):
         DQNConfig(demo_seasons=-1)
+
+
+def test_mlp_input_norm_standardises_the_state_and_is_saved(observations, tmp_path):
+    """mlp_input_norm: the state standardised by statistics fitted on states, clipped at 5 sd, saved with the weights."""
+    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=2, mlp_input_norm=True)
+    agent = make_agent(config, 9)
+    states = agent.preprocess_batch(observations)
+    before = agent.q_values_batch(states)
+    np.testing.assert_allclose(before, make_agent(config.replace(mlp_input_norm=False), 9).q_values_batch(states))
+    agent.fit_to_states(states)
+    norm = agent.network.norm
+    standardised = norm(torch.from_numpy(states)).numpy()
+    unclamped = (norm.std > norm.MIN_STD).numpy()
+    assert unclamped.sum() >= 5  # the season's moving values: water, N, crop growth
+    np.testing.assert_allclose(standardised.mean(0), 0.0, atol=1e-5)
+    np.testing.assert_allclose(standardised.std(0, ddof=1)[unclamped], 1.0, atol=1e-4)
+    assert not np.allclose(agent.q_values_batch(states), before)
+    flooded = dict(observations[-1], cumsumfert=10_000.0)  # an exploring season's N: clipped, not extrapolated
+    n = agent.state_names.index("cumsumfert")
+    assert norm(torch.from_numpy(agent.preprocess_batch([flooded])))[0, n] == norm.clip == 5.0
+    for compact in (False, True):
+        loaded = Agent.load(agent.save(tmp_path / f"agent-{compact}", compact=compact))
+        assert loaded.input_norm and torch.allclose(loaded.network.norm.std, norm.std, rtol=1e-3)
+        np.testing.assert_allclose(loaded.q_values_batch(states), agent.q_values_batch(states), atol=1e-2 if compact else 0)
+    target = agent.make_target()
+    assert torch.equal(target.norm.mean, norm.mean) and target.norm is not norm
+
+
+def test_mlp_input_norm_is_fitted_once_before_the_first_update(tmp_path):
+    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=0, episodes=2, max_episode_steps=30,
+                                 learning_starts=40, batch_size=16, buffer_size=400, demo_seasons=0,
+                                 checkpoint_every=1, mlp_input_norm=True)
+    run = train(config, tmp_path / "run", progress=False)
+    norm = load_policy(run, "latest").network.norm
+    assert norm.mean.abs().max() > 0 and (norm.std != 1.0).any()  # fitted on the first 40 transitions' states
+    resumed = load_policy(train(resume=run, episodes=3, progress=False), "latest").network.norm
+    assert torch.equal(resumed.mean, norm.mean) and torch.equal(resumed.std, norm.std)  # not fitted again

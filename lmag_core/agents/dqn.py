@@ -47,6 +47,7 @@ class DQNConfig(JSONConfig):
     # agent
     agent: str = "lm"  # 'lm' (language model reading compact text) or 'mlp' (the traditional agent)
     mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
+    mlp_input_norm: bool = False  # standardise the MLP's inputs, fitted once on the first replayed states (paper: no)
     dueling: bool = False  # Q-network ends in value + advantage streams (MLP and LM head; paper: no)
     lm: LMQNetworkConfig = field(default_factory=LMQNetworkConfig)  # the LM Q-network (seq_len, seed: set per run)
     # run

@@ -57,7 +57,7 @@ from lmag_core.agents.lm_models import (
     run_layer,
     run_layer_first_token,
 )
-from lmag_core.agents.mlp import mlp_layers
+from lmag_core.agents.mlp import Standardise, mlp_layers
 from lmag_core.config import JSONConfig
 
 # The one list of each choice of LMQNetworkConfig (mode, pooling); the training config and CLI import them.
@@ -444,24 +444,6 @@ class TokenProjection(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.project(x).flatten(1)
-
-
-class Standardise(nn.Module):
-    """``(x - mean) / std`` per dimension, with fixed statistics (buffers) set by :meth:`fit`."""
-
-    MIN_STD = 1e-2  # a dimension nearly constant in the fitted states must not blow up when it moves later
-
-    def __init__(self, shape: tuple[int, ...]) -> None:
-        super().__init__()
-        self.register_buffer("mean", torch.zeros(shape))
-        self.register_buffer("std", torch.ones(shape))
-
-    def fit(self, x: torch.Tensor) -> None:
-        self.mean.copy_(x.mean(0))
-        self.std.copy_(x.std(0).clamp(min=self.MIN_STD) if len(x) > 1 else torch.ones_like(self.std))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.mean) / self.std
 
 
 def _long_tensor(values, device: torch.device) -> torch.Tensor:

@@ -79,8 +79,8 @@ class Agent(ABC):
         return [p for p in self.network.parameters() if p.requires_grad]
 
     def fit_to_states(self, states: np.ndarray) -> None:
-        """Fit what depends on the data, once, before the first update (the LM head's ``input_norm``)."""
-        return None  # the MLP's inputs are scaled by the schema ranges: nothing to fit
+        """Fit what depends on the data, once, before the first update (the MLP's or LM head's ``input_norm``)."""
+        return None
 
     @property
     @abstractmethod
@@ -166,18 +166,23 @@ class Agent(ABC):
 
 
 class MLPAgent(Agent):
-    """The paper's traditional agent: an MLP on the state scaled by the schema ranges."""
+    """The paper's traditional agent: an MLP on the state scaled by the schema ranges (``input_norm``: then
+    standardised by statistics fitted once, before the first update, on the replayed states)."""
 
     kind = "mlp"
     state_dtype = np.dtype(np.float32)
 
     def __init__(self, n_layers: int, hidden_sizes: Sequence[int] = (256, 256, 256), seed: int = 0,
-                 dueling: bool = False) -> None:
+                 dueling: bool = False, input_norm: bool = False) -> None:
         super().__init__(n_layers)
         self.scaler = StateScaler(self.n_layers)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
-        self.seed, self.dueling = int(seed), bool(dueling)
-        self.network = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling)
+        self.seed, self.dueling, self.input_norm = int(seed), bool(dueling), bool(input_norm)
+        self.network = self._network()
+
+    def _network(self) -> MLPQNetwork:
+        return MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling,
+                           input_norm=self.input_norm)
 
     @property
     def state_size(self) -> int:
@@ -190,12 +195,17 @@ class MLPAgent(Agent):
         return network(states.float())
 
     def make_target(self) -> nn.Module:
-        target = MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling)
+        target = self._network()
         target.load_state_dict(self.network.state_dict())
         return target
 
+    def fit_to_states(self, states: np.ndarray) -> None:
+        if self.network.norm is not None:
+            self.network.norm.fit(torch.from_numpy(np.asarray(states, dtype=np.float32)))
+
     def _meta(self) -> dict:
-        return {**super()._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
+        meta = {**super()._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
+        return {**meta, "input_norm": True} if self.input_norm else meta  # earlier agent.json files stay as they were
 
     def _save_weights(self, directory: Path, compact: bool) -> None:
         save_weights(self.network.state_dict(), directory / MLP_WEIGHTS, compact=compact)
@@ -204,10 +214,11 @@ class MLPAgent(Agent):
     def _load(cls, directory: Path, meta: dict, compact: bool = False) -> MLPAgent:
         from safetensors.torch import load_file
 
-        known = {"n_layers", "hidden_sizes", "seed", "dueling"}
+        known = {"n_layers", "hidden_sizes", "seed", "dueling", "input_norm"}
         if set(meta) - known:
             raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - known)}")
-        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False))
+        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False),
+                    meta.get("input_norm", False))
         if compact:  # every tensor, float16 values into the float32 parameters
             load_exactly(agent.network, directory / MLP_WEIGHTS, agent.network.state_dict(),
                          "ship the agent again (lmag ship --replace), or restore the folder from a copy")
@@ -271,6 +282,7 @@ class LMAgent(Agent):
 def make_agent(config, n_layers: int) -> Agent:
     """The agent a :class:`~lmag_core.agents.dqn.DQNConfig` describes, for a site with ``n_layers`` soil layers."""
     if config.agent == "mlp":
-        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed, dueling=config.dueling)
+        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed, dueling=config.dueling,
+                        input_norm=config.mlp_input_norm)
     lm = config.lm.replace(seq_len=len(flat_names(n_layers)) + 2, seed=config.seed, dueling=config.dueling)
     return LMAgent(n_layers, lm)
