@@ -1,4 +1,5 @@
-"""Training recipes as data, n-step transitions, batched acting, demonstration seasons, and a short lab run that learns."""
+"""Training recipes as data, n-step transitions, batched acting, demonstration seasons, the MLP's input
+standardisation, and a short lab run that learns."""
 
 import numpy as np
 import pytest

@@ -2,10 +2,10 @@
 
 Inputs are the flattened state (``lmag_core.variables.flat_names``: 25 values for Florida's 9 soil layers,
 23 for Zaragoza's 7) mapped affinely with each variable's schema range: ``(x - low) / (high - low)``, so a
-value inside its range lies in [0, 1]. Nothing is clipped (a value beyond its range stays informative).
+value inside its range lies in [0, 1]. That scaling clips nothing (a value beyond its range stays informative).
 The ranges hold every value a season can reach (cumsumfert up to 12,000 kg N/ha), so the values a managed
-season takes fill a small part of them: 40 kg N is 0.003 of cumsumfert's. ``input_norm`` standardises each
-input with statistics fitted once on the first replayed states (:class:`Standardise`).
+season takes fill a small part of them: 40 kg N is 0.003 of cumsumfert's. ``input_norm`` then standardises
+each input with statistics fitted once on the first replayed states, clipped at ±5 sd (:class:`Standardise`).
 
 ``mlp_layers`` builds the seeded ReLU stack of this network and also the head of ``LMQNetwork``.
 """

@@ -200,7 +200,7 @@ class MLPAgent(Agent):
         return target
 
     def fit_to_states(self, states: np.ndarray) -> None:
-        if self.network.norm is not None:
+        if self.input_norm:
             self.network.norm.fit(torch.from_numpy(np.asarray(states, dtype=np.float32)))
 
     def _meta(self) -> dict:
