@@ -59,6 +59,21 @@ BASELINES: dict[str, dict] = {
         "irrigation_by_dap": {6: 13, 20: 10, 37: 10, 50: 13, 54: 18, 65: 25, 69: 25, 72: 13, 75: 15, 77: 19,
                               80: 20, 84: 20, 91: 15, 101: 19, 104: 4, 105: 25},
     },
+    # Lean practice, on the action grid (by crop stage, so for any site): a reduced N rate (200 kg/ha, three splits) and irrigation on demand,
+    # when the crop shows water stress, instead of by the calendar. Demonstrators for the lab recipe.
+    "lean": {
+        "description": "lean practice: N 40 at V5, 80 at V7, 80 at V7+28 d (200); "
+        "24 mm when the crop shows water stress (swfac < 0.95), at most every 5 d",
+        "fertilizer": [
+            {"n_kg_ha": 40, "when": ["vstage", ">=", 5]},
+            {"n_kg_ha": 80, "when": ["vstage", ">=", 7]},
+            {"n_kg_ha": 80, "when": ["vstage", ">=", 7], "delay_days": 28},
+        ],
+        "irrigation": {
+            "start": ["istage", "!=", 7],
+            "bands": [{"mm": 24, "every_days": 5, "while": ["swfac", "<", 0.95]}],
+        },
+    },
     "null": {"description": "nothing applied", "fertilizer": []},
 }
 

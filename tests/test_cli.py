@@ -80,7 +80,7 @@ def test_baseline_table(tmp_path):
     result = lmag("baseline", "--site", "florida-1982", "--out", str(tmp_path / "baselines"))
     assert result.returncode == 0, result.stderr
     table = pd.read_csv(tmp_path / "baselines.csv", index_col=0, keep_default_na=False)
-    assert list(table.index) == ["florida-guideline", "zaragoza-survey", "gym-dssat-expert", "null"]
+    assert list(table.index) == ["florida-guideline", "zaragoza-survey", "gym-dssat-expert", "lean", "null"]
     assert table.loc["florida-guideline", "RF1"].startswith("1051.6")
     assert "| florida-guideline |" in result.stdout
 

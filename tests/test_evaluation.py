@@ -36,6 +36,31 @@ def test_florida_guideline_row_of_table2(tmp_path):
     assert md.startswith("| ") and "RF5" in md and "1051.6 ± 0.0" in md
 
 
+@needs_data
+def test_lean_baseline_irrigates_on_water_stress_on_the_action_grid():
+    """`lean` (a demonstrator): 200 kg N in grid doses, and 24 mm only the day after stress shows, >= 5 d apart."""
+    from lmag_core.evaluation import make_eval_env, play_season
+    from lmag_core.variables import scalar
+
+    policy, env = make_baseline("lean"), make_eval_env("florida-1982")
+    obs, _ = env.reset(seed=0)
+    policy.reset()
+    decisions, done = [], False
+    while not done:
+        decision = policy.decide(obs)
+        decisions.append((scalar(obs, "swfac"), decision))
+        obs, _, terminated, truncated, _ = env.step(decision.env_action())
+        done = terminated or truncated
+    irrigated = [day for day, (_, d) in enumerate(decisions) if d.irrigation_mm > 0]
+    assert irrigated and all(decisions[day][0] < 0.95 and decisions[day][1].irrigation_mm == 24 for day in irrigated)
+    assert min(np.diff(irrigated)) >= 5 and any(swfac < 0.95 for swfac, d in decisions if d.irrigation_mm == 0)
+    assert all(d.action is not None for _, d in decisions)  # every day on the 25-action grid
+    row = play_season(make_baseline("lean"), env, seed=0, reward=None)
+    env.close()
+    assert row["n_kg_ha"] == 200 and row["irrigation_mm"] == 24 * len(irrigated)
+    assert row["RF1"] == pytest.approx(1139.76, abs=0.1)  # above the guideline's 1051.6 with 45 % less N
+
+
 def test_generated_weather_varies_and_summarises():
     null = make_baseline("null")
     result = evaluate(null, site="florida", episodes=2, seed=3)
