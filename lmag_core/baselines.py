@@ -59,8 +59,9 @@ BASELINES: dict[str, dict] = {
         "irrigation_by_dap": {6: 13, 20: 10, 37: 10, 50: 13, 54: 18, 65: 25, 69: 25, 72: 13, 75: 15, 77: 19,
                               80: 20, 84: 20, 91: 15, 101: 19, 104: 4, 105: 25},
     },
-    # Lean practice, on the action grid (by crop stage, so for any site): a reduced N rate (200 kg/ha, three splits) and irrigation on demand,
-    # when the crop shows water stress, instead of by the calendar. Demonstrators for the lab recipe.
+    # Lean practice on the action grid, timed by crop stage (so for any site): a reduced N rate (200 kg/ha in the
+    # guideline's splits) and irrigation on demand, when the crop shows water stress, not by the calendar. A
+    # demonstrator for demo_policy (docs/training.md, "A lean demonstrator").
     "lean": {
         "description": "lean practice: N 40 at V5, 80 at V7, 80 at V7+28 d (200); "
         "24 mm when the crop shows water stress (swfac < 0.95), at most every 5 d",

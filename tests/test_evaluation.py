@@ -43,20 +43,22 @@ def test_lean_baseline_irrigates_on_water_stress_on_the_action_grid():
     from lmag_core.variables import scalar
 
     policy, env = make_baseline("lean"), make_eval_env("florida-1982")
-    obs, _ = env.reset(seed=0)
-    policy.reset()
-    decisions, done = [], False
-    while not done:
-        decision = policy.decide(obs)
-        decisions.append((scalar(obs, "swfac"), decision))
-        obs, _, terminated, truncated, _ = env.step(decision.env_action())
-        done = terminated or truncated
+    try:
+        obs, _ = env.reset(seed=0)
+        policy.reset()
+        decisions, done = [], False
+        while not done:
+            decision = policy.decide(obs)
+            decisions.append((scalar(obs, "swfac"), decision))
+            obs, _, terminated, truncated, _ = env.step(decision.env_action())
+            done = terminated or truncated
+        row = play_season(make_baseline("lean"), env, seed=0, reward=None)
+    finally:
+        env.close()
     irrigated = [day for day, (_, d) in enumerate(decisions) if d.irrigation_mm > 0]
     assert irrigated and all(decisions[day][0] < 0.95 and decisions[day][1].irrigation_mm == 24 for day in irrigated)
     assert min(np.diff(irrigated)) >= 5 and any(swfac < 0.95 for swfac, d in decisions if d.irrigation_mm == 0)
     assert all(d.action is not None for _, d in decisions)  # every day on the 25-action grid
-    row = play_season(make_baseline("lean"), env, seed=0, reward=None)
-    env.close()
     assert row["n_kg_ha"] == 200 and row["irrigation_mm"] == 24 * len(irrigated)
     assert row["RF1"] == pytest.approx(1139.76, abs=0.1)  # above the guideline's 1051.6 with 45 % less N
 
