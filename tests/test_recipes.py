@@ -12,7 +12,9 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
+from lmag_core.baselines import BASELINES
 from lmag_core.catalog import load_policy
+from lmag_core.dssat.sites import available_sites, get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.training import random_actions, read_log, select_actions, train
@@ -140,7 +142,7 @@ def test_demonstration_noise_and_resume_count():
     demos = Demonstrations(config, n_envs=2, seasons_started=2)  # resumed with 2 seasons done
     demos.start_season(0)
     demos.start_season(1)
-    assert (demos.playing(0), demos.playing(1)) == ("florida-guideline", None)
+    assert (demos.playing(0), demos.playing(1)) == ("lean", None)  # florida-1982's demonstrator
     env = DSSATMaizeEnv(site="florida")
     obs, _ = env.reset(seed=0)
     env.close()
@@ -148,6 +150,17 @@ def test_demonstration_noise_and_resume_count():
     actions = demos.actions([obs, obs], agent_actions, np.array([True, True]), np.random.default_rng(0),
                             lambda n: np.full(n, 24))
     assert list(actions) == [24, 7]  # env 0: noise (p = 1) instead of the guideline; env 1: the agent's own
+
+
+@pytest.mark.parametrize("site", available_sites())
+def test_each_site_demonstrates_its_demonstrator_else_its_baseline(site):
+    """The site spec names who demonstrates (data, not a branch); ``demo_policy`` overrides it."""
+    spec = get_site(site)
+    assert spec.demonstrator is None or spec.demonstrator in BASELINES
+    config = DQNConfig.for_agent("mlp", "lab", site=site)
+    assert Demonstrations(config, n_envs=1, seasons_started=0).name == (spec.demonstrator or spec.baseline)
+    override = DQNConfig.for_agent("mlp", "lab", site=site, demo_policy="null")
+    assert Demonstrations(override, n_envs=1, seasons_started=0).name == "null"
 
 
 def test_demonstration_settings_are_checked():

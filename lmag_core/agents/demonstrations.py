@@ -1,9 +1,9 @@
 """Demonstration seasons: a baseline plays the first training seasons, the agent learns from them (DQfD's prefill).
 
 Hester et al. (2018, "Deep Q-learning from Demonstrations") start the replay buffer with an expert's play. Here
-the expert is what agronomists already do: the site's baseline (``florida-guideline``, ``zaragoza-survey``) or
-``demo_policy``. The first ``demo_seasons`` seasons are played by it, its amounts snapped to the 25-action grid,
-and each day is replaced with probability ``demo_epsilon`` by an exploring random action (mostly: nothing), so
+the expert is ``demo_policy``, else the site's ``demonstrator`` (florida-1982: ``lean``), else its baseline
+(``zaragoza-survey``): rules agronomists could apply. The first ``demo_seasons`` seasons are played by it, its
+amounts snapped to the 25-action grid, and each day is replaced with probability ``demo_epsilon`` by an exploring random action (mostly: nothing), so
 the buffer holds seasons near the demonstrator (applications skipped or moved), not one season many times.
 Their transitions enter the replay buffer like any other; they count as training seasons, and their time counts.
 """
@@ -24,7 +24,8 @@ class Demonstrations:
 
     def __init__(self, config, n_envs: int, seasons_started: int) -> None:
         self.seasons, self.epsilon = int(config.demo_seasons), float(config.demo_epsilon)
-        self.name = config.demo_policy or get_site(config.site).baseline
+        site = get_site(config.site)
+        self.name = config.demo_policy or site.demonstrator or site.baseline
         self.started = int(seasons_started)  # seasons begun so far: on resume, the seasons done
         self.policies: list[RulePolicy | None] = [None] * n_envs
 

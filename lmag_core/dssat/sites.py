@@ -67,6 +67,8 @@ class Site:
     fertilizer: dict
     irrigation: dict
     baseline: str
+    # The policy that plays the demonstration seasons; None: the baseline (see agents/demonstrations.py).
+    demonstrator: str | None = None
     experiment: str | None = None
     soil: str | None = None
     weather_file: str | None = None
