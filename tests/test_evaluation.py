@@ -39,24 +39,26 @@ def test_florida_guideline_row_of_table2(tmp_path):
 @needs_data
 def test_lean_baseline_irrigates_on_water_stress_on_the_action_grid():
     """`lean` (a demonstrator): 200 kg N in grid doses, and 24 mm only the day after stress shows, >= 5 d apart."""
-    from lmag_core.evaluation import make_eval_env
-    from lmag_core.totals import SeasonTotals
+    from lmag_core.evaluation import make_eval_env, play_season
     from lmag_core.variables import scalar
 
-    policy, env, totals = make_baseline("lean"), make_eval_env("florida-1982"), SeasonTotals()
-    try:  # play_season's loop, recording the stress each day's decision saw
-        obs, _ = env.reset(seed=0)
-        policy.reset()
-        decisions, done = [], False
-        while not done:
-            decision = policy.decide(obs)
-            decisions.append((scalar(obs, "swfac"), decision))
-            obs, _, terminated, truncated, info = env.step(decision.env_action())
-            totals.add(info, terminated)
-            done = terminated or truncated
-        row = totals.row()
+    class Recording:  # `lean`, noting the stress each day's decision saw
+        def __init__(self):
+            self.policy, self.days = make_baseline("lean"), []
+
+        def reset(self):
+            self.policy.reset()
+
+        def decide(self, obs):
+            self.days.append((scalar(obs, "swfac"), self.policy.decide(obs)))
+            return self.days[-1][1]
+
+    recording, env = Recording(), make_eval_env("florida-1982")
+    try:
+        row = play_season(recording, env, seed=0)
     finally:
         env.close()
+    decisions = recording.days
     irrigated = [day for day, (_, d) in enumerate(decisions) if d.irrigation_mm > 0]
     assert irrigated and all(decisions[day][0] < 0.95 and decisions[day][1].irrigation_mm == 24 for day in irrigated)
     assert min(np.diff(irrigated)) >= 5 and any(swfac < 0.95 for swfac, d in decisions if d.irrigation_mm == 0)

@@ -3,8 +3,9 @@
 Hester et al. (2018, "Deep Q-learning from Demonstrations") start the replay buffer with an expert's play. Here
 the expert is ``demo_policy``, else the site's ``demonstrator`` (florida-1982: ``lean``), else its baseline
 (``zaragoza-survey``): rules agronomists could apply. The first ``demo_seasons`` seasons are played by it, its
-amounts snapped to the 25-action grid, and each day is replaced with probability ``demo_epsilon`` by an exploring random action (mostly: nothing), so
-the buffer holds seasons near the demonstrator (applications skipped or moved), not one season many times.
+amounts snapped to the 25-action grid, and each day is replaced with probability ``demo_epsilon`` by an
+exploring random action (mostly: nothing), so the buffer holds seasons near the demonstrator (applications
+skipped or moved), not one season many times.
 Their transitions enter the replay buffer like any other; they count as training seasons, and their time counts.
 """
 
