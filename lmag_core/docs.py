@@ -29,11 +29,13 @@ def reward_table() -> str:
 
 
 def site_table() -> str:
-    rows = ["| site | weather modes (default first) | baseline | description |", "|---|---|---|---|"]
+    rows = ["| site | weather modes (default first) | baseline | demonstrator (lab recipe) | description |",
+            "|---|---|---|---|---|"]
     for name in available_sites():
         s = get_site(name)
         modes = [s.default_weather] + [m for m in s.weather_modes if m != s.default_weather]
-        rows.append(f"| `{name}` | {', '.join(modes)} | {s.baseline} | {s.description} |")
+        rows.append(f"| `{name}` | {', '.join(modes)} | {s.baseline} | {s.demonstrator or s.baseline} | "
+                    f"{s.description} |")
     return "\n".join(rows)
 
 

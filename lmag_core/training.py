@@ -6,7 +6,8 @@ continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them (in the
    first ``demo_seasons`` seasons, a baseline's noised action instead: :mod:`lmag_core.agents.demonstrations`);
 2. **store**: each environment's (n-step) transition in the replay buffer (those ending at harvest
-   ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`;
+   ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`; at harvest, each
+   of the season's rows gets its observed return to the end (:class:`~lmag_core.agents.replay.SeasonReturns`);
 3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
    ``target_network_frequency``;
 4. **log and evaluate**: a row per finished season in ``episodes.jsonl``; every ``eval_every`` seasons a
@@ -58,7 +59,7 @@ from lmag_core.actions import N_ACTIONS, NOTHING
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
-from lmag_core.agents.replay import NStepWindow, ReplayBuffer
+from lmag_core.agents.replay import NStepWindow, ReplayBuffer, SeasonReturns
 from lmag_core.errors import ConfigError, LmagError
 from lmag_core.rewards import PRESETS
 from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
@@ -497,6 +498,7 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     for i in range(config.n_envs):
         demos.start_season(i)
     windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
+    ledgers = [SeasonReturns(config.gamma) for _ in range(config.n_envs)]  # each row's return to harvest
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
     skipping = np.zeros(config.n_envs, dtype=np.int64)  # days left of an exploring stretch of 'nothing'
     try:
@@ -517,10 +519,13 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                     demos.start_season(i)
                     continue
                 ended = bool(terminations[i] or truncations[i])
+                ledgers[i].step(rewards[i])
                 for *transition, done, horizon in windows[i].push(states[i], actions[i], rewards[i],
                                                                    next_states[i], bool(terminations[i]), ended):
-                    for _ in range(config.terminal_repeats if done else 1):
-                        replay.add(*transition, done, horizon)
+                    ledgers[i].stored([replay.add(*transition, done, horizon)
+                                       for _ in range(config.terminal_repeats if done else 1)])
+                if ended:
+                    ledgers[i].finish(replay, harvested=bool(terminations[i]))
                 seasons[i][0].add(info_at(infos, i), bool(terminations[i]))
             steps_before = state.global_step
             state.global_step += int((~resetting).sum())

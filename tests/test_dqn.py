@@ -67,9 +67,12 @@ def test_config_json_round_trip_and_unknown_keys(tmp_path):
 
 def test_replay_buffer_samples_and_round_trip():
     buf = ReplayBuffer(4, 3, seed=0)
-    for i in range(6):  # wraps around: keeps the last 4
-        buf.add(np.full(3, i, np.float32), i, float(i), np.full(3, i + 1, np.float32), i == 5)
-    assert len(buf) == 4 and buf.full
+    writes = [buf.add(np.full(3, i, np.float32), i, float(i), np.full(3, i + 1, np.float32), i == 5)
+              for i in range(6)]  # wraps around: keeps the last 4
+    assert len(buf) == 4 and buf.full and writes == list(range(6))
+    for w in writes:  # a season's return reaches only the rows still held (writes 2-5)
+        buf.set_return(w, 10.0 * w)
+    assert sorted(buf.returns.tolist()) == [20.0, 30.0, 40.0, 50.0]
     s = buf.sample(32)
     assert isinstance(s, ReplaySamples)
     assert set(s.actions.tolist()) <= {2, 3, 4, 5}
@@ -79,6 +82,7 @@ def test_replay_buffer_samples_and_round_trip():
     other.load_counters(json.loads(json.dumps(buf.counters())))  # counters survive JSON
     a, b = buf.sample(8), other.sample(8)
     assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert torch.equal(a.returns, a.actions * 10.0)
 
 
 def test_mlp_agent_scaling_interface_and_save_load(tmp_path, observations):
@@ -183,6 +187,25 @@ def test_advantage_learning_lowers_only_the_targets_of_non_greedy_actions(observ
     assert torch.equal(lowered[greedy], plain[greedy]) and bool((lowered[~greedy] < plain[~greedy]).all())
     with pytest.raises(ValueError, match=r"advantage_learning must lie in \[0, 1\)"):
         config.replace(advantage_learning=1.0)
+
+
+@pytest.mark.parametrize("agent_name", ["mlp", "lm"])
+def test_return_bound_raises_targets_to_the_observed_return_where_one_is_known(observations, agent_name):
+    config = DQNConfig.for_agent(agent_name, "lab", site="florida")
+    agent = make_agent(config, 9)
+    samples = _batch(agent, observations, seed=1)
+    plain = DQN(agent, config).td_target(samples)
+    n = len(plain)
+    known = torch.arange(n) % 2 == 0  # every other row's season ended at harvest; the rest have NaN
+    # returns ($/ha) either side of each row's TD target (k$/ha), so the bound binds on some rows only
+    offsets = torch.where(torch.arange(n) % 4 == 0, 0.3, -0.3)
+    returns = torch.where(known, (plain + offsets) / config.reward_scale, torch.nan)
+    bounded = DQN(agent, config.replace(return_bound=True)).td_target(samples._replace(returns=returns))
+    assert torch.equal(bounded[~known], plain[~known])
+    assert torch.allclose(bounded[known], torch.maximum(plain, plain + offsets)[known], atol=1e-6)
+    assert bool((bounded[known] > plain[known]).any()) and bool((bounded[known] == plain[known]).any())
+    # without the option the observed returns are ignored
+    assert torch.equal(DQN(agent, config).td_target(samples._replace(returns=returns)), plain)
 
 
 def _tiny(seed, **kw):

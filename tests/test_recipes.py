@@ -1,6 +1,8 @@
 """Training recipes as data, n-step transitions, batched acting, demonstration seasons, the MLP's input
 standardisation, and a short lab run that learns."""
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 import torch
@@ -14,7 +16,7 @@ from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
 from lmag_core.baselines import BASELINES
 from lmag_core.catalog import load_policy
-from lmag_core.dssat.sites import available_sites, get_site
+from lmag_core.dssat.sites import Site, available_sites, get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.training import random_actions, read_log, select_actions, train
@@ -161,6 +163,14 @@ def test_each_site_demonstrates_its_demonstrator_else_its_baseline(site):
     assert Demonstrations(config, n_envs=1, seasons_started=0).name == (spec.demonstrator or spec.baseline)
     override = DQNConfig.for_agent("mlp", "lab", site=site, demo_policy="null")
     assert Demonstrations(override, n_envs=1, seasons_started=0).name == "null"
+
+
+@pytest.mark.parametrize("key", ["baseline", "demonstrator"])
+def test_a_site_spec_naming_an_unknown_policy_is_refused_at_load(key):
+    spec = {**asdict(get_site("florida-1982")), key: "farmer"}
+    with pytest.raises(ValueError, match=rf"site spec 'florida-1982' names an unknown {key} 'farmer'; baselines: "):
+        Site.from_dict(spec)
+    assert Site.from_dict({**spec, key: "lean"}).__getattribute__(key) == "lean"
 
 
 def test_demonstration_settings_are_checked():

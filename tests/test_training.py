@@ -52,7 +52,9 @@ def test_run_folder_log_and_checkpoints(tmp_path):
                                                    "replay.safetensors", "rng.safetensors", "state.json"}
     state = json.loads((latest / "state.json").read_text())
     assert state["counters"]["episodes_done"] == 3 and state["counters"]["global_step"] == 30
-    assert load_file(latest / "replay.safetensors")["actions"].shape == (30,)  # 3 x 10 steps, none repeated
+    replay_file = load_file(latest / "replay.safetensors")
+    assert replay_file["actions"].shape == (30,)  # 3 x 10 steps, none repeated
+    assert replay_file["returns"].isnan().all()  # truncated seasons: their return to harvest is unknown
     assert isinstance(load_policy(run), Agent)  # the best checkpoint's agent
     assert len(list((run / "checkpoints").iterdir())) == 3  # only what latest.json (and its previous) and best.json name
     # a restored learner equals the saved one
@@ -89,6 +91,13 @@ def test_terminal_transition_is_stored_eight_times(tmp_path):
     assert replay["actions"].shape[0] == row["steps"] + 7
     dones = replay["dones"].numpy()
     assert dones.sum() == 8 and dones[-8:].all()
+    # at harvest every row got the season's return from its step on, discounted by γ: the first row's is
+    # the discounted season, the repeated terminal rows' the last reward
+    rewards, to_go = replay["rewards"].numpy().astype(float), replay["returns"].numpy().astype(float)
+    steps, gamma = row["steps"], tiny().gamma
+    assert np.allclose(to_go[:steps - 1], rewards[:steps - 1] + gamma * to_go[1:steps], rtol=1e-5, atol=1e-2)
+    assert np.allclose(to_go[steps - 1:], rewards[-1], rtol=1e-6)
+    assert rewards[:steps].sum() == pytest.approx(row["return"], rel=1e-5)
     assert row["rewards"]["RF1"] == pytest.approx(
         0.158 * row["yield_kg_ha"] - 0.79 * row["n_kg_ha"] - 1.1 * row["irrigation_mm"])
 

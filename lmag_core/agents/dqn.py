@@ -4,7 +4,7 @@ Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512,
 16 environment steps, a hard target copy every 128 steps, Adam lr 1e-5, MSE loss with every gradient
 clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
 times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
-target copy every 120). Options beyond the paper: Double DQN, advantage learning, Huber loss, soft target updates (``tau``),
+target copy every 120). Options beyond the paper: Double DQN, advantage learning, a lower bound from observed returns, Huber loss, soft target updates (``tau``),
 n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling,
 demonstration seasons (the first ``demo_seasons`` played by a baseline policy with noise, as in DQfD).
 Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
@@ -73,6 +73,9 @@ class DQNConfig(JSONConfig):
     grad_clamp: float | None = 1.0  # clamp every gradient element to [-c, c] (paper: 1); None: off
     double_dqn: bool = False  # Double DQN targets (online argmax, target value)
     advantage_learning: float = 0.0  # α of Baird's advantage learning: targets lowered by α·(V(s) - Q(s, a))
+    # targets raised to the return the season went on to get after (s, a), where it ended at harvest: one
+    # continuation's value, so on a deterministic season (fixed weather) a lower bound of Q*(s, a) (He et al. 2017)
+    return_bound: bool = False
     epsilon_start: float = 1.0  # exploration rate of the first episode
     epsilon_decay: float = 0.994  # ε multiplied by this after each episode
     epsilon_min: float = 0.01  # floor of ε
@@ -225,6 +228,9 @@ class DQN:
                 q_here = self.agent.q_of(self.target_network, samples.observations)
                 taken = q_here.gather(1, samples.actions[:, None]).squeeze(1)
                 target = target - c.advantage_learning * (q_here.max(dim=1).values - taken)
+            if c.return_bound and samples.returns is not None:
+                # fmax: rows whose season has no observed return (NaN) keep the TD target
+                target = torch.fmax(target, samples.returns * c.reward_scale)
             return target
 
     def learning_rate(self) -> float:

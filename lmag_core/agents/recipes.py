@@ -47,7 +47,11 @@ RECIPES: dict[str, dict[str, dict]] = {
         # mean tokens; [CLS] was never trained as a summary), and it learned sooner and higher than [CLS]
         # (docs/training.md); a state's features are computed once (when acting) and cached for every replayed
         # update, and the cache holds every state the replay buffer can (1.5 kB each)
-        "lm": {"learning_rate": 1e-4, "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
+        # targets raised to the return each replayed season went on to get (fixed weather: a lower bound of Q*):
+        # the LM's TD fit carries the harvest back slowly, and its greedy seasons stayed ~150 $/ha below the
+        # MLP's (docs/training.md)
+        "lm": {"learning_rate": 1e-4, "return_bound": True,
+               "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
 }
 

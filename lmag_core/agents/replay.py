@@ -20,6 +20,9 @@ class ReplaySamples(NamedTuple):
     rewards: torch.Tensor  # (B,) float32
     dones: torch.Tensor  # (B,) float32: 1 where next_observations is terminal (no bootstrap)
     horizons: torch.Tensor | None = None  # (B,) float32: env steps from observations to next_observations; None: 1
+    # (B,) float32: the return observed from observations to the season's end ($/ha, discounted by γ); NaN
+    # where the season did not end at harvest (truncated, or cut by a kill) or has not ended yet; None: unknown
+    returns: torch.Tensor | None = None
 
 
 class ReplayBuffer:
@@ -33,6 +36,8 @@ class ReplayBuffer:
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
         self.dones = np.zeros(self.capacity, dtype=np.float32)
         self.horizons = np.ones(self.capacity, dtype=np.float32)
+        self.returns = np.full(self.capacity, np.nan, dtype=np.float32)
+        self.writes = 0  # transitions ever added: a row's write index names it until it is overwritten
         self.pos = 0
         self.full = False
         self.rng = np.random.default_rng(seed)
@@ -41,9 +46,12 @@ class ReplayBuffer:
         return self.capacity if self.full else self.pos
 
     def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray, done: bool,
-            horizon: int = 1) -> None:
-        """Store a transition; ``reward`` is the (discounted) sum over ``horizon`` steps for n-step returns."""
+            horizon: int = 1) -> int:
+        """Store a transition; ``reward`` is the (discounted) sum over ``horizon`` steps for n-step returns.
+
+        Returns its write index, with which :meth:`set_return` gives it its return once the season is over."""
         self.horizons[self.pos] = horizon
+        self.returns[self.pos] = np.nan
         self.observations[self.pos] = obs
         self.next_observations[self.pos] = next_obs
         self.actions[self.pos] = action
@@ -51,6 +59,13 @@ class ReplayBuffer:
         self.dones[self.pos] = float(done)
         self.pos = (self.pos + 1) % self.capacity
         self.full = self.full or self.pos == 0
+        self.writes += 1
+        return self.writes - 1
+
+    def set_return(self, write: int, value: float) -> None:
+        """The observed return to the season's end of the transition added as ``write``, if it is still held."""
+        if self.writes - write <= self.capacity:
+            self.returns[write % self.capacity] = value
 
     def sample(self, batch_size: int) -> ReplaySamples:
         idx = self.rng.integers(0, len(self), size=batch_size)
@@ -61,6 +76,7 @@ class ReplayBuffer:
             rewards=torch.from_numpy(self.rewards[idx]),
             dones=torch.from_numpy(self.dones[idx]),
             horizons=torch.from_numpy(self.horizons[idx]),
+            returns=torch.from_numpy(self.returns[idx]),
         )
 
     # checkpoints ------------------------------------------------------------------------------------
@@ -74,6 +90,7 @@ class ReplayBuffer:
             "rewards": torch.from_numpy(self.rewards[:n].copy()),
             "dones": torch.from_numpy(self.dones[:n].copy()),
             "horizons": torch.from_numpy(self.horizons[:n].copy()),
+            "returns": torch.from_numpy(self.returns[:n].copy()),
         }
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], pos: int, full: bool) -> None:
@@ -82,16 +99,18 @@ class ReplayBuffer:
             raise ValueError(
                 f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}"
             )
-        for name in ("observations", "next_observations", "actions", "rewards", "dones", "horizons"):
-            if name in tensors:  # checkpoints before n-step returns have no horizons: all 1
+        for name in ("observations", "next_observations", "actions", "rewards", "dones", "horizons", "returns"):
+            # checkpoints before n-step returns have no horizons (all 1), those before season returns none (NaN)
+            if name in tensors:
                 getattr(self, name)[:n] = tensors[name].numpy()
         self.pos, self.full = int(pos), bool(full)
 
     def counters(self) -> dict:
-        return {"pos": self.pos, "full": self.full, "rng": self.rng.bit_generator.state}
+        return {"pos": self.pos, "full": self.full, "writes": self.writes, "rng": self.rng.bit_generator.state}
 
     def load_counters(self, data: dict) -> None:
         self.pos, self.full = int(data["pos"]), bool(data["full"])
+        self.writes = int(data.get("writes", len(self)))  # before season returns: as many as are held
         self.rng.bit_generator.state = data["rng"]
 
 
@@ -119,3 +138,37 @@ class NStepWindow:
         ret = sum(self.gamma**k * r for k, (_, _, r) in enumerate(self.steps))
         obs, action, _ = self.steps.popleft()
         return obs, action, ret, next_obs, done, horizon
+
+
+class SeasonReturns:
+    """One environment's season so far: its rewards, and the replay rows of the transitions it stored.
+
+    When the season ends at harvest, :meth:`finish` gives each row the return observed from its first step to
+    the end (discounted by γ, in $/ha): the value of one continuation after (s, a), so on a deterministic
+    season (fixed weather) a lower bound of Q*(s, a) (the lower bound of optimality tightening, He et al. 2017).
+    A truncated season gives none: its return to the end is unknown.
+    """
+
+    def __init__(self, gamma: float) -> None:
+        self.gamma = float(gamma)
+        self.rewards: list[float] = []
+        self.rows: list[tuple[int, int]] = []  # (write index, step of the season the transition starts at)
+        self.started = 0  # transitions this season has stored (each is the next step's)
+
+    def step(self, reward: float) -> None:
+        self.rewards.append(float(reward))
+
+    def stored(self, writes: list[int]) -> None:
+        """The write indexes of one transition (several where a terminal transition is repeated)."""
+        self.rows.extend((w, self.started) for w in writes)
+        self.started += 1
+
+    def finish(self, replay: ReplayBuffer, harvested: bool) -> None:
+        if harvested:
+            to_go, g = [0.0] * len(self.rewards), 0.0
+            for t in reversed(range(len(self.rewards))):
+                g = self.rewards[t] + self.gamma * g
+                to_go[t] = g
+            for write, start in self.rows:
+                replay.set_return(write, to_go[start])
+        self.rewards, self.rows, self.started = [], [], 0

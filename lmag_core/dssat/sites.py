@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from ..baselines import BASELINES
 from ..errors import DataFileError, DataFileNotFoundError, DataFileWarning, UnknownSiteError
 from . import checks, embedded
 from .filex import Experiment, RunControls, parse_yyddd, yyddd
@@ -82,6 +83,10 @@ class Site:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"site spec {d.get('name')!r} has unknown keys {sorted(unknown)}")
+        for key in ("baseline", "demonstrator"):
+            if d.get(key) is not None and d[key] not in BASELINES:
+                raise ValueError(f"site spec {d.get('name')!r} names an unknown {key} {d[key]!r}; "
+                                 f"baselines: {', '.join(BASELINES)}")
         d = dict(d)
         d["weather_modes"] = tuple(d["weather_modes"])
         return cls(**d)
