@@ -191,7 +191,7 @@ def test_advantage_learning_lowers_only_the_targets_of_non_greedy_actions(observ
 
 @pytest.mark.parametrize("agent_name", ["mlp", "lm"])
 def test_return_bound_raises_targets_to_the_observed_return_where_one_is_known(observations, agent_name):
-    config = DQNConfig.for_agent(agent_name, "lab", site="florida")
+    config = DQNConfig.for_agent(agent_name, "lab", site="florida", return_bound=False)  # the LM's recipe has it
     agent = make_agent(config, 9)
     samples = _batch(agent, observations, seed=1)
     plain = DQN(agent, config).td_target(samples)
