@@ -4,9 +4,10 @@ Defaults are the paper's reference code for the LM agent: replay 1e5, batch 512,
 16 environment steps, a hard target copy every 128 steps, Adam lr 1e-5, MSE loss with every gradient
 clamped to [-1, 1], ε from 1.0 multiplied by 0.994 after each episode, the terminal transition stored 8
 times. ``DQNConfig.for_agent("mlp")`` gives the traditional agent's values (batch 1024, update every 4,
-target copy every 120). Options beyond the paper: Double DQN, advantage learning, a lower bound from observed returns, Huber loss, soft target updates (``tau``),
-n-step returns, ε per environment step, an exploration that applies N and water less often, reward scaling,
-demonstration seasons (the first ``demo_seasons`` played by a baseline policy with noise, as in DQfD).
+target copy every 120). Options beyond the paper: Double DQN, advantage learning, a lower bound from the
+returns of the seasons played (``return_bound``), Huber loss, soft target updates (``tau``), n-step returns,
+ε per environment step, an exploration that applies N and water less often, reward scaling, demonstration
+seasons (the first ``demo_seasons`` played by a baseline policy with noise, as in DQfD).
 Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
 
 The config is data: ``to_json``/``from_json`` round-trip it with a version stamp; unknown keys raise.
