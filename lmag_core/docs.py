@@ -34,7 +34,7 @@ def site_table() -> str:
     for name in available_sites():
         s = get_site(name)
         modes = [s.default_weather] + [m for m in s.weather_modes if m != s.default_weather]
-        rows.append(f"| `{name}` | {', '.join(modes)} | {s.baseline} | {s.demonstrator or s.baseline} | "
+        rows.append(f"| `{name}` | {', '.join(modes)} | {s.baseline} | {s.demonstrator} | "
                     f"{s.description} |")
     return "\n".join(rows)
 

@@ -14,7 +14,6 @@ from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
-from lmag_core.baselines import BASELINES
 from lmag_core.catalog import load_policy
 from lmag_core.dssat.sites import Site, available_sites, get_site
 from lmag_core.errors import ConfigError
@@ -158,9 +157,8 @@ def test_demonstration_noise_and_resume_count():
 def test_each_site_demonstrates_its_demonstrator_else_its_baseline(site):
     """The site spec names who demonstrates (data, not a branch); ``demo_policy`` overrides it."""
     spec = get_site(site)
-    assert spec.demonstrator is None or spec.demonstrator in BASELINES
     config = DQNConfig.for_agent("mlp", "lab", site=site)
-    assert Demonstrations(config, n_envs=1, seasons_started=0).name == (spec.demonstrator or spec.baseline)
+    assert Demonstrations(config, n_envs=1, seasons_started=0).name == spec.demonstrator
     override = DQNConfig.for_agent("mlp", "lab", site=site, demo_policy="null")
     assert Demonstrations(override, n_envs=1, seasons_started=0).name == "null"
 
@@ -170,7 +168,9 @@ def test_a_site_spec_naming_an_unknown_policy_is_refused_at_load(key):
     spec = {**asdict(get_site("florida-1982")), key: "farmer"}
     with pytest.raises(ValueError, match=rf"site spec 'florida-1982' names an unknown {key} 'farmer'; baselines: "):
         Site.from_dict(spec)
-    assert Site.from_dict({**spec, key: "lean"}).__getattribute__(key) == "lean"
+    assert getattr(Site.from_dict({**spec, key: "lean"}), key) == "lean"
+    unnamed = {**asdict(get_site("zaragoza-1995")), "demonstrator": None}
+    assert Site.from_dict(unnamed).demonstrator == "zaragoza-survey"  # a spec that names none: its baseline
 
 
 def test_demonstration_settings_are_checked():

@@ -26,7 +26,7 @@ class Demonstrations:
     def __init__(self, config, n_envs: int, seasons_started: int) -> None:
         self.seasons, self.epsilon = int(config.demo_seasons), float(config.demo_epsilon)
         site = get_site(config.site)
-        self.name = config.demo_policy or site.demonstrator or site.baseline
+        self.name = config.demo_policy or site.demonstrator
         self.started = int(seasons_started)  # seasons begun so far: on resume, the seasons done
         self.policies: list[RulePolicy | None] = [None] * n_envs
 

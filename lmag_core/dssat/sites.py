@@ -68,7 +68,7 @@ class Site:
     fertilizer: dict
     irrigation: dict
     baseline: str
-    # The policy that plays the demonstration seasons; None: the baseline (see agents/demonstrations.py).
+    # The policy that plays the demonstration seasons (see agents/demonstrations.py); None in a spec: the baseline.
     demonstrator: str | None = None
     experiment: str | None = None
     soil: str | None = None
@@ -76,6 +76,9 @@ class Site:
     climate_file: str | None = None
     embedded: bool = False
     figures: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "demonstrator", self.demonstrator or self.baseline)  # resolved once, here
 
     @classmethod
     def from_dict(cls, d: dict) -> Site:
