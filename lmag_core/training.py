@@ -412,7 +412,16 @@ def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.ran
         skipping[starts] = np.minimum(rng.zipf(2.0, size=int(starts.sum())), config.explore_skip_days) - 1
         explore, randoms = explore | held, np.where(held, NOTHING, randoms)
     greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
+    if config.explore_omit is not None:
+        greedy = omit_applications(greedy, rng, config.explore_omit)
     return np.where(explore, randoms, greedy).astype(np.int64)
+
+
+def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float) -> np.ndarray:
+    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``."""
+    n_level, w_level = actions % 5, actions // 5  # the paper's mapping: a = 5 * W level + N level
+    keep_n, keep_w = rng.random(len(actions)) >= p, rng.random(len(actions)) >= p
+    return 5 * np.where(keep_w, w_level, 0) + np.where(keep_n, n_level, 0)
 
 
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:

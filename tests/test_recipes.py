@@ -103,6 +103,30 @@ def test_an_exploring_nothing_is_held_for_zipf_distributed_stretches():
     assert plain == _stretches_of_nothing(lab, None)  # off, the counter changes nothing: the same draws as before
 
 
+class AppliesBoth:
+    """Greedy Q-values that always pick 'N 120 kg/ha and 18 mm' (action 5 * 3 + 3)."""
+
+    def q_values_batch(self, states: np.ndarray) -> np.ndarray:
+        q = np.zeros((len(states), 25), dtype=np.float32)
+        q[:, 18] = 1.0
+        return q
+
+
+def test_explore_omit_leaves_out_the_greedy_days_n_and_water_each_with_its_probability():
+    """explore_omit: on a greedy day each application is left out with p, independently; the rest is kept."""
+    config = DQNConfig.for_agent("lm", "lab", explore_omit=0.25)
+    rng, states = np.random.default_rng(0), np.zeros((4, 9), dtype=np.float32)
+    actions = np.concatenate([select_actions(AppliesBoth(), states, 0.0, rng, config) for _ in range(5000)])
+    n_level, w_level = actions % 5, actions // 5
+    assert set(n_level) == {0, 3} and set(w_level) == {0, 3}  # left out or kept: never another amount
+    assert abs(np.mean(n_level == 0) - 0.25) < 0.02 and abs(np.mean(w_level == 0) - 0.25) < 0.02
+    assert abs(np.mean((n_level == 0) & (w_level == 0)) - 0.25**2) < 0.01  # independent of each other
+    off = DQNConfig.for_agent("lm", "lab")
+    assert (select_actions(AppliesBoth(), states, 0.0, rng, off) == 18).all()
+    with pytest.raises(ConfigError, match="explore_omit"):
+        DQNConfig.for_agent("lm", "lab", explore_omit=1.5)
+
+
 @pytest.mark.parametrize("agent", ["mlp", "lm"])
 def test_batched_acting_equals_one_at_a_time(observations, agent):
     config = DQNConfig.for_agent(agent, "lab", site="florida", seed=1)

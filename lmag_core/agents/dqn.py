@@ -86,6 +86,10 @@ class DQNConfig(JSONConfig):
     # set: a random 'nothing' is held for n days, n ~ Zipf(2) up to this (ε-z-greedy, Dabney et al. 2021, for
     # omissions only): exploring leaves out whole stretches of the greedy schedule's applications
     explore_skip_days: int | None = None
+    # set: on a greedy day that applies N (water), the N (water) is left out with this probability, the rest of
+    # the season played greedily: seasons one application short of the greedy schedule, whose returns the
+    # return bound carries to those days at once (ε-greedy changes the whole action, and seldom on those days)
+    explore_omit: float | None = None
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
     demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.baselines); None: the site's
@@ -149,6 +153,8 @@ class DQNConfig(JSONConfig):
         for name in ("explore_n_prob", "explore_w_prob"):
             if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must lie in [0, 1] or be None, got {getattr(self, name)}")
+        if self.explore_omit is not None and not 0.0 <= self.explore_omit <= 1.0:
+            raise ConfigError(f"explore_omit must lie in [0, 1] or be None, got {self.explore_omit}")
         if self.explore_skip_days is not None and int(self.explore_skip_days) < 1:
             raise ConfigError(f"explore_skip_days must be a positive integer or None, got {self.explore_skip_days!r}")
         if self.epsilon_decay_steps is not None and self.epsilon_decay_steps < 1:
