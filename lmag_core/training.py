@@ -396,11 +396,14 @@ def random_actions(rng: np.random.Generator, n: int, config: DQNConfig) -> np.nd
 
 
 def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   config: DQNConfig, skipping: np.ndarray | None = None) -> np.ndarray:
+                   config: DQNConfig, skipping: np.ndarray | None = None,
+                   omitting: np.ndarray | None = None) -> np.ndarray:
     """collect: ε-greedy actions for all environments, from one batched Q-network forward.
 
     ``skipping`` (with ``config.explore_skip_days``): days each environment still holds an exploring
     'nothing'; updated in place. Such a day does nothing, and a new exploring 'nothing' holds for n days.
+    ``omitting`` (with ``config.explore_omit``): days each environment still leaves out the greedy N; updated
+    in place.
     """
     n = len(states)
     explore = rng.random(n) < epsilon
@@ -413,15 +416,28 @@ def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.ran
         explore, randoms = explore | held, np.where(held, NOTHING, randoms)
     greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
     if config.explore_omit is not None:
-        greedy = omit_applications(greedy, rng, config.explore_omit)
+        greedy = omit_applications(greedy, rng, config.explore_omit, config.explore_omit_n_days, omitting, explore)
     return np.where(explore, randoms, greedy).astype(np.int64)
 
 
-def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float) -> np.ndarray:
-    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``."""
+def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n_days: int = 1,
+                      omitting: np.ndarray | None = None, exploring: np.ndarray | None = None) -> np.ndarray:
+    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``.
+
+    With ``omitting`` (days left, per environment, updated in place) an N omission on a day that is not
+    ``exploring`` goes on for ``n_days`` days: every greedy N dose in them is left out.
+    """
     n_level, w_level = actions % 5, actions // 5  # the paper's mapping: a = 5 * W level + N level
-    keep_n, keep_w = rng.random(len(actions)) >= p, rng.random(len(actions)) >= p
-    return 5 * np.where(keep_w, w_level, 0) + np.where(keep_n, n_level, 0)
+    drop_n, drop_w = rng.random(len(actions)) < p, rng.random(len(actions)) < p
+    if omitting is not None and n_days > 1:
+        held = omitting > 0
+        omitting[held] -= 1
+        starts = drop_n & ~held & (n_level > 0)
+        if exploring is not None:
+            starts &= ~exploring
+        omitting[starts] = n_days - 1
+        drop_n |= held
+    return 5 * np.where(drop_w, 0, w_level) + np.where(drop_n, 0, n_level)
 
 
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
@@ -510,12 +526,14 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     ledgers = [SeasonReturns(config.gamma) for _ in range(config.n_envs)]  # each row's return to harvest
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
     skipping = np.zeros(config.n_envs, dtype=np.int64)  # days left of an exploring stretch of 'nothing'
+    omitting = np.zeros(config.n_envs, dtype=np.int64)  # days left of an N omission (explore_omit_n_days)
     try:
         while state.episodes_done < config.episodes:
             # 1. collect
             epsilon = config.epsilon(state.episodes_done, state.global_step)
             skipping[resetting] = 0  # a stretch ends with its season
-            actions = select_actions(agent, states, epsilon, rng, config, skipping)
+            omitting[resetting] = 0
+            actions = select_actions(agent, states, epsilon, rng, config, skipping, omitting)
             actions = demos.actions(observations, actions, ~resetting, rng, lambda n: random_actions(rng, n, config))
             next_obs, rewards, terminations, truncations, infos = envs.step(actions)
             next_observations = split_batch(next_obs)

@@ -127,6 +127,18 @@ def test_explore_omit_leaves_out_the_greedy_days_n_and_water_each_with_its_proba
         DQNConfig.for_agent("lm", "lab", explore_omit=1.5)
 
 
+def test_explore_omit_n_days_holds_an_n_omission_so_it_is_not_made_up():
+    """explore_omit_n_days: after an N omission starts, the greedy N is left out for that many days."""
+    config = DQNConfig.for_agent("lm", "lab", explore_omit=0.05, explore_omit_n_days=100)
+    rng, states, omitting = np.random.default_rng(0), np.zeros((8, 9), dtype=np.float32), np.zeros(8, dtype=np.int64)
+    actions = np.stack([select_actions(AppliesBoth(), states, 0.0, rng, config, omitting=omitting)
+                        for _ in range(300)])
+    for env in (actions % 5 == 0).T:  # True on days without N
+        starts = np.flatnonzero(env & ~np.r_[False, env[:-1]])
+        assert len(starts) >= 1 and all(env[s:s + 100].all() for s in starts)  # each omission holds 100 days
+    assert abs(np.mean(actions // 5 == 0) - 0.05) < 0.02  # water: still one day at a time
+
+
 @pytest.mark.parametrize("agent", ["mlp", "lm"])
 def test_batched_acting_equals_one_at_a_time(observations, agent):
     config = DQNConfig.for_agent(agent, "lab", site="florida", seed=1)

@@ -90,6 +90,9 @@ class DQNConfig(JSONConfig):
     # the season played greedily: seasons one application short of the greedy schedule, whose returns the
     # return bound carries to those days at once (ε-greedy changes the whole action, and seldom on those days)
     explore_omit: float | None = None
+    # an N omission holds this many days (longer than a season: no more N that season). A one-day omission is
+    # made up by the next greedy day, so the seasons never apply less N than the greedy schedule
+    explore_omit_n_days: int = 1
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
     demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.baselines); None: the site's
@@ -127,6 +130,7 @@ class DQNConfig(JSONConfig):
             "n_step",
             "gradient_steps",
             "lr_decay_updates",
+            "explore_omit_n_days",
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
