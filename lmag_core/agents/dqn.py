@@ -90,8 +90,8 @@ class DQNConfig(JSONConfig):
     # the season played greedily: seasons one application short of the greedy schedule, whose returns the
     # return bound carries to those days at once (ε-greedy changes the whole action, and seldom on those days)
     explore_omit: float | None = None
-    # an N omission holds this many days (longer than a season: no more N that season). A one-day omission is
-    # made up by the next greedy day, so the seasons never apply less N than the greedy schedule
+    # an N omission holds this many days (longer than a season: no more N that season); measured, a one-day
+    # omission was made up by a later greedy dose (docs/training.md, "Leaving out an application")
     explore_omit_n_days: int = 1
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
