@@ -24,11 +24,21 @@ def decode(action) -> tuple[float, float]:
     return N_STEP_KG_HA * (action % 5), IRRIGATION_STEP_MM * (action // 5)
 
 
+def levels(actions):
+    """(N level, irrigation level), each 0..4, of discrete actions (ints or arrays): a = 5·W level + N level."""
+    return actions % 5, actions // 5
+
+
+def from_levels(n_level, w_level):
+    """The discrete actions of N and irrigation levels 0..4 (ints or arrays); the inverse of ``levels``."""
+    return 5 * w_level + n_level
+
+
 def encode(n_kg_ha: float, irrigation_mm: float) -> int:
     """The discrete action nearest to the given amounts."""
     i = int(np.clip(round(n_kg_ha / N_STEP_KG_HA), 0, 4))
     j = int(np.clip(round(irrigation_mm / IRRIGATION_STEP_MM), 0, 4))
-    return 5 * j + i
+    return from_levels(i, j)
 
 
 NOTHING = encode(0.0, 0.0)  # the action "no N, no water"

@@ -55,7 +55,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lmag_core import runs
-from lmag_core.actions import N_ACTIONS, NOTHING
+from lmag_core.actions import N_ACTIONS, NOTHING, from_levels, levels
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
@@ -391,8 +391,8 @@ def random_actions(rng: np.random.Generator, n: int, config: DQNConfig) -> np.nd
             return rng.integers(0, 5, size=n)
         return np.where(rng.random(n) < p, rng.integers(1, 5, size=n), 0)
 
-    n_level = level(config.explore_n_prob)
-    return 5 * level(config.explore_w_prob) + n_level  # the paper's mapping: a = 5 * W level + N level
+    n_level = level(config.explore_n_prob)  # drawn first: the order of the draws seeds a run
+    return from_levels(n_level, level(config.explore_w_prob))
 
 
 def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
@@ -427,7 +427,7 @@ def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n
     With ``omitting`` (days left, per environment, updated in place) an N omission on a day that is not
     ``exploring`` goes on for ``n_days`` days: every greedy N dose in them is left out.
     """
-    n_level, w_level = actions % 5, actions // 5  # the paper's mapping: a = 5 * W level + N level
+    n_level, w_level = levels(actions)
     drop_n, drop_w = rng.random(len(actions)) < p, rng.random(len(actions)) < p
     if omitting is not None and n_days > 1:
         held = omitting > 0
@@ -437,7 +437,7 @@ def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n
             starts &= ~exploring
         omitting[starts] = n_days - 1
         drop_n |= held
-    return 5 * np.where(drop_w, 0, w_level) + np.where(drop_n, 0, n_level)
+    return from_levels(np.where(drop_n, 0, n_level), np.where(drop_w, 0, w_level))
 
 
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
