@@ -393,3 +393,31 @@ def test_project_pooling_keeps_a_slot_per_token_and_caches_the_token_vectors(min
     assert int(change.argmax()) == 5
     with pytest.raises(ValueError, match="project pooling needs exactly 27 tokens"):
         net.q_values(ids[:, :20])
+
+
+def test_input_norm_global_scale_centres_and_divides_every_dimension_by_one_std(minilm, tmp_path):
+    net = network(minilm, mode="frozen", pooling="mean", input_norm=True, input_norm_scale="global", seed=3)
+    ids = compact_ids(64)
+    with torch.no_grad():
+        raw = net.head_input(ids)
+        net.fit_input_norm(ids)
+        scaled = net.head[0](net.head_input(ids))
+        after = net.q_values(ids)
+    std = net.head[0].std
+    assert torch.all(std == std[0])  # one std for all dimensions: no direction is stretched more than another
+    centred = raw - raw.mean(0)
+    np.testing.assert_allclose(float(std[0]), float(centred.pow(2).mean().sqrt()), rtol=2e-2)  # n-1 vs n
+    assert scaled.mean(0).abs().max() < 1e-4
+    np.testing.assert_allclose(float(scaled.pow(2).mean().sqrt()), 1.0, rtol=2e-2)
+    # the directions keep their relative sizes, unlike per-dimension standardisation
+    np.testing.assert_allclose(scaled.std(0) / scaled.std(0).max(), centred.std(0) / centred.std(0).max(), atol=1e-4)
+    net.save_pretrained(tmp_path / "ckpt")
+    loaded = LMQNetwork.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.input_norm_scale == "global"
+    with torch.no_grad():
+        np.testing.assert_allclose(loaded.q_values(ids), after, atol=1e-5)
+
+
+def test_input_norm_scale_must_be_known():
+    with pytest.raises(ValueError, match="input_norm_scale must be one of"):
+        LMQNetworkConfig(input_norm_scale="layer")

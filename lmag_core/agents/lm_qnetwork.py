@@ -63,6 +63,7 @@ from lmag_core.config import JSONConfig
 # The one list of each choice of LMQNetworkConfig (mode, pooling); the training config and CLI import them.
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean", "project")
+INPUT_NORM_SCALES = ("dimension", "global")  # input_norm: each dimension by its own std, or all by one
 PER_TOKEN = ("flatten", "project")  # poolings that keep one slot per token: the text's length is fixed
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -94,11 +95,17 @@ class LMQNetworkConfig(JSONConfig):
     # (fit_input_norm): a frozen encoder's pooled vectors are ~75 % one common vector, the state in small
     # per-dimension changes (sd ~0.09), which the head otherwise learns ~10x slower than the MLP's inputs
     input_norm: bool = False
+    # 'global': centre each dimension but divide all by one std (the centred vectors' RMS), so the common
+    # vector goes and the state's changes reach unit size without stretching a direction the first states
+    # hardly moved (per dimension, such a direction is scaled up to 100x and can blow up on later states)
+    input_norm_scale: str = "dimension"
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.input_norm_scale not in INPUT_NORM_SCALES:
+            raise ValueError(f"input_norm_scale must be one of {INPUT_NORM_SCALES}, got {self.input_norm_scale!r}")
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling must be one of {POOLINGS}, got {self.pooling!r}")
         for name in ("top_k", "seq_len", "token_dim", "n_actions", "cache_size"):
@@ -353,7 +360,7 @@ class LMQNetwork(nn.Module):
         with torch.no_grad():
             pooled = torch.cat([self.head_input(ids[i:i + batch], mask[i:i + batch])
                                 for i in range(0, len(ids), batch)])
-        self.head[0].fit(pooled)
+        self.head[0].fit(pooled, per_dimension=self.config.input_norm_scale == "dimension")
 
     def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
         return self.q_values(input_ids, attention_mask)

@@ -49,9 +49,16 @@ class Standardise(nn.Module):
         self.register_buffer("mean", torch.zeros(shape))
         self.register_buffer("std", torch.ones(shape))
 
-    def fit(self, x: torch.Tensor) -> None:
+    def fit(self, x: torch.Tensor, per_dimension: bool = True) -> None:
+        """Fit mean and std to the rows of ``x``; ``per_dimension=False``: one std for every dimension, the
+        RMS of the centred values."""
         self.mean.copy_(x.mean(0))
-        self.std.copy_(x.std(0).clamp(min=self.MIN_STD) if len(x) > 1 else torch.ones_like(self.std))
+        if len(x) < 2:
+            self.std.copy_(torch.ones_like(self.std))
+        elif per_dimension:
+            self.std.copy_(x.std(0).clamp(min=self.MIN_STD))
+        else:
+            self.std.fill_(float(x.var(0).mean().sqrt().clamp(min=self.MIN_STD)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         z = (x - self.mean) / self.std
