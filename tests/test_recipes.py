@@ -121,7 +121,7 @@ def test_explore_omit_leaves_out_the_greedy_days_n_and_water_each_with_its_proba
     assert set(n_level) == {0, 3} and set(w_level) == {0, 3}  # left out or kept: never another amount
     assert abs(np.mean(n_level == 0) - 0.25) < 0.02 and abs(np.mean(w_level == 0) - 0.25) < 0.02
     assert abs(np.mean((n_level == 0) & (w_level == 0)) - 0.25**2) < 0.01  # independent of each other
-    off = DQNConfig.for_agent("lm", "lab")
+    off = DQNConfig.for_agent("lm", "lab", explore_omit=None)
     assert (select_actions(AppliesBoth(), states, 0.0, rng, off) == 18).all()
     with pytest.raises(ConfigError, match="explore_omit"):
         DQNConfig.for_agent("lm", "lab", explore_omit=1.5)
@@ -141,7 +141,7 @@ def test_explore_omit_n_days_holds_an_n_omission_so_it_is_not_made_up():
 
 @pytest.mark.parametrize("agent", ["mlp", "lm"])
 def test_batched_acting_equals_one_at_a_time(observations, agent):
-    config = DQNConfig.for_agent(agent, "lab", site="florida", seed=1)
+    config = DQNConfig.for_agent(agent, "lab", site="florida", seed=1, explore_omit=None)  # omissions: above
     policy = make_agent(config, 9)
     batch = {k: np.stack([o[k] for o in observations]) for k in observations[0]}  # as a vector env returns it
     states = policy.preprocess_batch(split_batch(batch))
