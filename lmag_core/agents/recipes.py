@@ -52,7 +52,7 @@ RECIPES: dict[str, dict[str, dict]] = {
         # MLP's (docs/training.md)
         # on a greedy day each N dose and each irrigation is left out with p 0.1: seasons one application short
         # of the greedy schedule, which ε-greedy seldom plays; the best rose on three florida seeds of three
-        # (+17 to +81 $/ha, through water) and was level on zaragoza (docs/training.md)
+        # (+17 to +81 $/ha; less water on one, less N on two) and was level on zaragoza (docs/training.md)
         "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.1,
                "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
