@@ -92,8 +92,9 @@ class LMQNetworkConfig(JSONConfig):
     backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
     cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
     # standardise each head input dimension with a mean and std fitted once on the first replayed states
-    # (fit_input_norm): a frozen encoder's pooled vectors are ~75 % one common vector, the state in small
-    # per-dimension changes (sd ~0.09), which the head otherwise learns ~10x slower than the MLP's inputs
+    # (fit_input_norm): a frozen encoder's pooled vectors are mostly one common vector (florida, mean pooling:
+    # 92 %), the state in small per-dimension changes (RMS ~0.06); measured on the LM recipe, neither scale
+    # helped it (docs/training.md, "The head's input, centred")
     input_norm: bool = False
     # 'global': centre each dimension but divide all by one std (the centred vectors' RMS), so the common
     # vector goes and the state's changes reach unit size without stretching a direction the first states
