@@ -93,8 +93,8 @@ class LMQNetworkConfig(JSONConfig):
     cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
     # standardise each head input dimension with a mean and std fitted once on the first replayed states
     # (fit_input_norm): a frozen encoder's pooled vectors are mostly one common vector (florida, mean pooling:
-    # 92 %), the state in small per-dimension changes (RMS ~0.06); measured on the LM recipe, neither scale
-    # helped it (docs/training.md, "The head's input, centred")
+    # 92 %), the state in small per-dimension changes (RMS ~0.06). Per dimension it sank earlier probes; the
+    # 'global' scale, run on the LM recipe, was worse on both sites (docs/training.md, "The head's input, centred")
     input_norm: bool = False
     # 'global': centre each dimension but divide all by one std (the centred vectors' RMS), so the common
     # vector goes and the state's changes reach unit size without stretching a direction the first states
