@@ -50,10 +50,11 @@ RECIPES: dict[str, dict[str, dict]] = {
         # targets raised to the return each replayed season went on to get (fixed weather: a lower bound of Q*):
         # the LM's TD fit carries the harvest back slowly, and its greedy seasons stayed ~150 $/ha below the
         # MLP's (docs/training.md)
-        # on a greedy day each N dose and each irrigation is left out with p 0.1: seasons one application short
-        # of the greedy schedule, which ε-greedy seldom plays; the best rose on three florida seeds of three
-        # (+17 to +81 $/ha; less water on one, less N on two) and was level on zaragoza (docs/training.md)
-        "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.1,
+        # on a greedy day each N dose and each irrigation is left out with p 0.2: seasons one application short
+        # of the greedy schedule, which ε-greedy seldom plays. Against no omission, p 0.1 raised the best on three
+        # florida seeds of three; p 0.2 raised it again on two of them and on zaragoza (+18 to +75 $/ha; greedy N
+        # 320 kg/ha where p 0.1 settled at 400) and lowered it on the third (-81) (docs/training.md)
+        "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.2,
                "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
 }
