@@ -52,8 +52,9 @@ RECIPES: dict[str, dict[str, dict]] = {
         # MLP's (docs/training.md)
         # on a greedy day each N dose and each irrigation is left out with p 0.2: seasons one application short
         # of the greedy schedule, which ε-greedy seldom plays. Against no omission, p 0.1 raised the best on three
-        # florida seeds of three; p 0.2 raised it again on two of them and on zaragoza (+18 to +75 $/ha; greedy N
-        # 320 kg/ha where p 0.1 settled at 400) and lowered it on the third (-81) (docs/training.md)
+        # florida seeds of three; p 0.2 raised it again on two of them (greedy N 320 kg/ha where p 0.1 settled at
+        # 400) and on two zaragoza seeds (+18 to +115 $/ha), and lowered it on the third florida seed (-81)
+        # (docs/training.md)
         "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.2,
                "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
