@@ -16,6 +16,14 @@ per agent and site, the median minutes and seasons to beat the baseline and to r
     python benchmarks/learning_curves.py                       # every cell, default budgets
     python benchmarks/learning_curves.py --only mlp --sites florida-1982 --budget-scale 0.5
     python benchmarks/learning_curves.py --only lm --seeds 1    # one lane of two on a 2-core machine
+    python benchmarks/learning_curves.py --rows-from lm_omit02 florida-1982__RF1__omit02__seed0 \
+        --keep-replaced learning_curves_lm_omit01    # a grid cell's curve as the benchmark's rows
+
+``--rows-from GRID CELL`` takes a grid cell that ran what the benchmark runs (its config equal to the
+benchmark's but for the grid's ``extra`` labels, within the benchmark's budget) as that agent, site and seed's
+rows: its greedy curve from ``results/experiments/GRID_curves.csv``, cut where the benchmark would have stopped
+it (the first evaluation at 90 % of the reference, or the budget). The rows it replaces go to
+``results/recipe_search/KEEP/curves.csv``; then the summary and figure are written as with ``--no-train``.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -33,13 +42,16 @@ from lmag_core import runs
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.baselines import make_baseline
 from lmag_core.dssat.sites import get_site
+from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.results import LEARNING_CURVES, learning_curves, run_curve
+from lmag_core.grid import load_grid
+from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "learning_curves"
 RESULTS = LEARNING_CURVES  # results/learning_curves, the folder lmag_core.results reads
+REPLACED = ROOT / "results" / "recipe_search"  # --keep-replaced NAME: rows a grid's curve replaced, in NAME/
 REWARD = "RF1"
 FRACTION = 0.9  # a run stops at this share of the best-schedule return
 # Best open-loop schedules found by a black-box search (~6,000 whole-season evaluations on the 25-action
@@ -52,6 +64,12 @@ AGENTS = {"mlp": ({"florida-1982": 3, "zaragoza-1995": 1}, 20.0), "lm": ({"flori
 def baseline_return(site: str) -> float:
     name = get_site(site).baseline
     return float(evaluate(make_baseline(name), site=site, reward=REWARD).summary.loc["mean", "return"])
+
+
+def benchmark_config(agent: str, site: str, seed: int) -> DQNConfig:
+    """What the benchmark trains for one cell: the lab recipe on two environment workers, one torch thread."""
+    return DQNConfig.for_agent(agent, "lab", site=site, reward=REWARD, seed=seed, n_envs=2, episodes=100_000,
+                               checkpoint_every=10, torch_threads=1)
 
 
 def run_cell(agent: str, site: str, seed: int, budget_min: float, target: float) -> Path:
@@ -71,11 +89,58 @@ def run_cell(agent: str, site: str, seed: int, budget_min: float, target: float)
     if runs.is_run_folder(run_dir):
         train(resume=run_dir, progress=False, callback=stop)
     else:
-        config = DQNConfig.for_agent(agent, "lab", site=site, reward=REWARD, seed=seed, n_envs=2,
-                                     episodes=100_000, checkpoint_every=10, torch_threads=1)
-        train(config, run_dir, progress=False, callback=stop)
+        train(benchmark_config(agent, site, seed), run_dir, progress=False, callback=stop)
     runs.write_atomic(run_dir / "done.json", json.dumps(reason) + "\n")
     return run_dir
+
+
+def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
+    """Make grid cell ``cell_id``'s greedy curve the benchmark's rows of its agent, site and seed (see the module
+    docstring); the replaced rows are appended to ``results/recipe_search/<keep>/curves.csv``. Returns a line
+    saying what was taken, and at which commit the grid cell ran."""
+    grid = load_grid(grid_name)
+    cell = grid.cell(cell_id)
+    agent, site, seed = cell.config.agent, cell.config.site, cell.config.seed
+    seeds, budget = AGENTS.get(agent, ({}, 0.0))
+    if seed not in range(seeds.get(site, 0)):
+        raise SystemExit(f"cell {cell_id} is {agent} on {site} seed {seed}, which is not a benchmark cell")
+    wanted, got = benchmark_config(agent, site, seed).to_dict(), cell.config.to_dict()
+    differ = sorted(k for k in wanted if k != "extra" and got.get(k) != wanted[k])
+    if differ:
+        raise SystemExit(f"cell {cell_id} does not train what the benchmark trains ({', '.join(differ)} differ): "
+                         "its curve cannot stand for the benchmark's")
+    if runs.is_run_folder(RUNS / f"{site}__{agent}__{seed}"):
+        raise SystemExit(f"{RUNS / f'{site}__{agent}__{seed}'} exists and its run gives that cell's rows: "
+                         "move it away first")
+    table = EXPERIMENTS / f"{grid.name}_curves.csv"
+    curve = pd.read_csv(table) if table.is_file() else pd.DataFrame(columns=["cell", "curve"])
+    curve = curve[(curve["cell"] == cell_id) & (curve["curve"] == "greedy")].drop(columns=["cell", "curve"])
+    if curve.empty:
+        raise SystemExit(f"{table} has no greedy curve of cell {cell_id}: run `lmag experiment table {grid.name}`")
+    reached = curve.index[curve["return"] >= target]
+    if len(reached):  # the benchmark stops a run at its first evaluation at the target
+        curve = curve.loc[: reached[0]]
+    elif cell.minutes < budget:
+        raise SystemExit(f"cell {cell_id} ran {cell.minutes:g} min without reaching {target:.1f}; the benchmark's "
+                         f"budget is {budget:g} min")
+    curve = curve[curve["minutes"] <= budget]
+    recorded = pd.read_csv(RESULTS / "curves.csv")
+    mine = (recorded["agent"] == agent) & (recorded["site"] == site) & (recorded["seed"] == seed)
+    kept = REPLACED / keep / "curves.csv"
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    old = pd.concat([pd.read_csv(kept), recorded[mine]]) if kept.is_file() else recorded[mine]
+    old.drop_duplicates().to_csv(kept, index=False)
+    at = int(mine.to_numpy().argmax()) if mine.any() else len(recorded)  # in the replaced rows' place
+    rest = recorded[~mine]
+    pd.concat([rest[rest.index < at], curve[list(recorded.columns)], rest[rest.index > at]]).to_csv(
+        RESULTS / "curves.csv", index=False)
+    results = pd.read_csv(EXPERIMENTS / f"{grid.name}.csv")
+    commit = str(results.loc[results["cell"] == cell_id, "commit"].iloc[0])
+    changed = subprocess.run(["git", "diff", "--name-only", commit, "--", "lmag_core"], cwd=ROOT,
+                             capture_output=True, text=True).stdout.split()
+    return (f"{agent} {site} seed {seed}: {len(curve)} rows from {grid.name} {cell_id} (trained at {commit[:7]}; "
+            f"changed since: {', '.join(changed) or 'nothing in lmag_core'}); the {int(mine.sum())} rows replaced are in "
+            f"{kept.relative_to(ROOT)}")
 
 
 def first(curve: pd.DataFrame, threshold: float) -> tuple[float, float]:
@@ -103,15 +168,29 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, help="these seeds only (two sittings can share the machine)")
     p.add_argument("--budget-scale", type=float, default=1.0, help="multiply every time budget (default 1)")
     p.add_argument("--no-train", action="store_true", help="only summarise the runs there are")
+    p.add_argument("--rows-from", nargs=2, metavar=("GRID", "CELL"),
+                   help="take a grid cell's curve as its agent, site and seed's rows, then summarise (no training)")
+    p.add_argument("--keep-replaced", metavar="NAME", help="with --rows-from: keep the replaced rows in "
+                   "results/recipe_search/NAME/")
     args = p.parse_args()
+    if (args.rows_from is None) != (args.keep_replaced is None):
+        p.error("--rows-from and --keep-replaced go together")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     RESULTS.mkdir(parents=True, exist_ok=True)
     # A cell with no run folder here (a fresh clone: runs/ is not committed) but with rows in the committed
     # curves.csv counts as done, as `lmag experiment run` treats its recorded cells: deleting its rows trains it
     # again. The files are rewritten for every cell, so a run of some cells keeps the others' rows.
-    recorded = learning_curves()[0]
     references = {site: {"baseline": baseline_return(site), "best_schedule": BEST_SCHEDULE[site]}
                   for site in BEST_SCHEDULE}
+    if args.rows_from:
+        grid, cell = args.rows_from
+        try:
+            site = load_grid(grid).cell(cell).config.site
+        except ConfigError as err:
+            raise SystemExit(str(err)) from None
+        print(take_rows(grid, cell, args.keep_replaced, FRACTION * references[site]["best_schedule"]), flush=True)
+        args.no_train = True
+    recorded = learning_curves()[0]
     pd.DataFrame([{"site": site, "reward": REWARD, "baseline": get_site(site).baseline,
                    "baseline_return": ref["baseline"], "best_schedule_return": ref["best_schedule"]}
                   for site, ref in references.items()]).to_csv(RESULTS / "references.csv", index=False)

@@ -421,3 +421,16 @@ def test_input_norm_global_scale_centres_and_divides_every_dimension_by_one_std(
 def test_input_norm_scale_must_be_known():
     with pytest.raises(ValueError, match="input_norm_scale must be one of"):
         LMQNetworkConfig(input_norm_scale="layer")
+
+
+def test_the_frozen_part_stays_in_eval_mode_when_the_network_trains(minilm):
+    net = network(minilm, mode="top-k", top_k=1, backbone_dropout=True)
+    assert any(isinstance(m, torch.nn.Dropout) and m.p > 0 for m in net.lower.modules())  # kept by the option
+    net.train()
+    assert net.training and all(m.training for m in net.upper.modules()) and net.head.training
+    assert not any(m.training for m in (*net.embeddings.modules(), *net.lower.modules()))
+    net.eval()
+    assert not any(m.training for m in net.modules())
+    ids = compact_ids(2)
+    with torch.no_grad():  # the cached features (frozen part, eval) equal a fresh forward's
+        torch.testing.assert_close(net.features(ids), net.features(ids, use_cache=False), atol=0, rtol=0)

@@ -235,6 +235,9 @@ class LMQNetwork(nn.Module):
             shape = (config.seq_len, self.hidden_size) if config.pooling == "project" else (pooled,)
             self.head = nn.Sequential(Standardise(shape), self.head)
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
+        if self.frozen_cached:  # frozen parts never use dropout, so cached features stay valid
+            self.embeddings.eval()
+            self.lower.eval()
         self.train()
 
     @property
@@ -243,10 +246,16 @@ class LMQNetwork(nn.Module):
         return self.config.mode != "full"
 
     def train(self, mode: bool = True) -> LMQNetwork:
-        super().train(mode)
-        if self.frozen_cached:  # frozen parts never use dropout, so cached features stay valid
-            self.embeddings.eval()
-            self.lower.eval()
+        """Set the trained part's mode; a frozen part stays in eval mode (set once, in ``__init__``).
+
+        Acting switches to eval and back on every step, and walking the frozen encoder's ~100 modules twice
+        for that cost 2 ms, more than a cached step's Q-values.
+        """
+        if not self.frozen_cached:
+            return super().train(mode)
+        self.training = mode
+        self.upper.train(mode)
+        self.head.train(mode)
         return self
 
     def trainable_parameters(self) -> list[nn.Parameter]:

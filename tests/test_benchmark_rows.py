@@ -1,0 +1,67 @@
+"""benchmarks/learning_curves.py --rows-from: a grid cell's committed curve as the benchmark's rows of one cell."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from lmag_core.results import EXPERIMENTS, LEARNING_CURVES
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID, CELL = "lm_omit02", "florida-1982__RF1__omit02__seed0"  # an LM florida seed-0 run of the lab recipe
+
+
+@pytest.fixture
+def bench(tmp_path, monkeypatch):
+    """The benchmark module, writing into a copy of the committed curves under ``tmp_path``."""
+    spec = importlib.util.spec_from_file_location("learning_curves_bench", ROOT / "benchmarks" / "learning_curves.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    (tmp_path / "curves").mkdir()
+    shutil.copy(LEARNING_CURVES / "curves.csv", tmp_path / "curves" / "curves.csv")
+    monkeypatch.setattr(module, "RESULTS", tmp_path / "curves")
+    monkeypatch.setattr(module, "REPLACED", tmp_path / "replaced")
+    monkeypatch.setattr(module, "RUNS", tmp_path / "runs")
+    monkeypatch.setattr(module, "ROOT", tmp_path)  # paths are printed relative to it
+    return module
+
+
+def test_a_grid_cell_replaces_one_cell_in_place_cut_where_the_benchmark_stops(bench, tmp_path):
+    before = pd.read_csv(tmp_path / "curves" / "curves.csv")
+    seeded = pd.read_csv(EXPERIMENTS / f"{GRID}_curves.csv")
+    seeded = seeded[seeded["cell"] == CELL]
+    target = 1200.0  # below the run's best: the curve must be cut at its first evaluation at the target
+    line = bench.take_rows(GRID, CELL, "old", target=target)
+    after = pd.read_csv(tmp_path / "curves" / "curves.csv")
+    mine = lambda df: (df["agent"] == "lm") & (df["site"] == "florida-1982") & (df["seed"] == 0)  # noqa: E731
+    first = seeded.index[seeded["return"] >= target][0]
+    expected = seeded.loc[:first].drop(columns=["cell", "curve"]).reset_index(drop=True)
+    pd.testing.assert_frame_equal(after[mine(after)].reset_index(drop=True), expected[list(after.columns)])
+    assert after[mine(after)]["return"].iloc[-1] >= target > after[mine(after)]["return"].iloc[:-1].max()
+    assert first < seeded.index[-1]  # the grid's curve went on after the cut
+    pd.testing.assert_frame_equal(after[~mine(after)].reset_index(drop=True),
+                                  before[~mine(before)].reset_index(drop=True))
+    assert list(after.index[mine(after)])[0] == list(before.index[mine(before)])[0]  # in the old rows' place
+    kept = pd.read_csv(tmp_path / "replaced" / "old" / "curves.csv")
+    pd.testing.assert_frame_equal(kept.reset_index(drop=True), before[mine(before)].reset_index(drop=True))
+    assert line.startswith(f"lm florida-1982 seed 0: {len(expected)} rows from {GRID} {CELL} (trained at ")
+
+
+def test_a_cell_that_trains_something_else_is_refused(bench, tmp_path):
+    with pytest.raises(SystemExit, match="demo_policy differ"):
+        bench.take_rows("lm_lean", "florida-1982__RF1__lean__seed1", "old", target=1414.35)
+    assert not (tmp_path / "replaced").exists()
+    with pytest.raises(SystemExit, match="not a benchmark cell"):
+        bench.take_rows("lm_omit_seeds", "florida-1982__RF1__omit__seed2", "old", target=1414.35)
+
+
+def test_a_run_folder_of_that_cell_must_be_moved_away_first(bench, tmp_path):
+    run_dir = tmp_path / "runs" / "florida-1982__lm__0"
+    run_dir.mkdir(parents=True)
+    bench.benchmark_config("lm", "florida-1982", 0).to_json(run_dir / "config.json")
+    with pytest.raises(SystemExit, match="move it away first"):
+        bench.take_rows(GRID, CELL, "old", target=1414.35)
