@@ -50,12 +50,12 @@ RECIPES: dict[str, dict[str, dict]] = {
         # targets raised to the return each replayed season went on to get (fixed weather: a lower bound of Q*):
         # the LM's TD fit carries the harvest back slowly, and its greedy seasons stayed ~150 $/ha below the
         # MLP's (docs/training.md)
-        # on a greedy day each N dose and each irrigation is left out with p 0.2: seasons one application short
-        # of the greedy schedule, which ε-greedy seldom plays. Against no omission, p 0.1 raised the best on three
-        # florida seeds of three; p 0.2 raised it again on two of them (greedy N 320 kg/ha where p 0.1 settled at
-        # 400) and on two zaragoza seeds (+18 to +115 $/ha), and lowered it on the third florida seed (-81)
-        # (docs/training.md)
-        "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.2,
+        # on a greedy day each N dose and each irrigation is left out with p 0.3: seasons short of some of the
+        # greedy schedule's applications, which ε-greedy seldom plays. Against no omission, p 0.1 raised the best
+        # on three florida seeds of three; p 0.2 raised it again on two of them and on two zaragoza seeds; p 0.3
+        # took the benchmark's three LM cells past 90 % of the best schedule (p 0.2: two), higher on two of four
+        # seeds (+61, +81), level or lower on two (-14, -6) and cost the first 100 seasons (docs/training.md)
+        "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.3,
                "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
     },
 }
