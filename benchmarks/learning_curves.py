@@ -136,8 +136,9 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
         RESULTS / "curves.csv", index=False)
     results = pd.read_csv(EXPERIMENTS / f"{grid.name}.csv")
     commit = str(results.loc[results["cell"] == cell_id, "commit"].iloc[0])
-    changed = subprocess.run(["git", "diff", "--name-only", commit, "--", "lmag_core"], cwd=ROOT,
-                             capture_output=True, text=True).stdout.split()
+    diff = subprocess.run(["git", "diff", "--name-only", commit, "--", "lmag_core"], cwd=ROOT, capture_output=True,
+                          text=True)
+    changed = diff.stdout.split() if diff.returncode == 0 else [f"unknown (git diff: {diff.stderr.strip()[:80]})"]
     return (f"{agent} {site} seed {seed}: {len(curve)} rows from {grid.name} {cell_id} (trained at {commit[:7]}; "
             f"changed since: {', '.join(changed) or 'nothing in lmag_core'}); the {int(mine.sum())} rows replaced are in "
             f"{kept.relative_to(ROOT)}")
