@@ -124,6 +124,8 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
         raise SystemExit(f"cell {cell_id} ran {cell.minutes:g} min without reaching {target:.1f}; the benchmark's "
                          f"budget is {budget:g} min")
     curve = curve[curve["minutes"] <= budget]
+    results = pd.read_csv(EXPERIMENTS / f"{grid.name}.csv")  # read before anything is written
+    commit = str(results.loc[results["cell"] == cell_id, "commit"].iloc[0])
     recorded = pd.read_csv(RESULTS / "curves.csv")
     mine = (recorded["agent"] == agent) & (recorded["site"] == site) & (recorded["seed"] == seed)
     kept = REPLACED / keep / "curves.csv"
@@ -134,8 +136,6 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
     rest = recorded[~mine]
     pd.concat([rest[rest.index < at], curve[list(recorded.columns)], rest[rest.index > at]]).to_csv(
         RESULTS / "curves.csv", index=False)
-    results = pd.read_csv(EXPERIMENTS / f"{grid.name}.csv")
-    commit = str(results.loc[results["cell"] == cell_id, "commit"].iloc[0])
     diff = subprocess.run(["git", "diff", "--name-only", commit, "--", "lmag_core"], cwd=ROOT, capture_output=True,
                           text=True)
     changed = diff.stdout.split() if diff.returncode == 0 else [f"unknown (git diff: {diff.stderr.strip()[:80]})"]
