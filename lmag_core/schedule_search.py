@@ -182,10 +182,10 @@ class _Search:
     """One search's state: what was evaluated, the best schedule, and the schedule the local search is at."""
 
     def __init__(self, evaluator: ScheduleEvaluator, rng: np.random.Generator, budget: int,
-                 start: list[tuple[Event, ...]]):
+                 start: list[tuple[Event, ...]], n_random: int | None = None):
         self.evaluator, self.rng, self.budget = evaluator, rng, budget
         self.start = list(start)  # schedules to evaluate before any random one
-        self.n_random = max(1, round(RANDOM_SHARE * budget))
+        self.n_random = max(1, round(RANDOM_SHARE * budget)) if n_random is None else n_random
         self.horizon = evaluator.null_harvest_dap + MAX_SHIFT_DAYS  # a season with more N may last longer
         self.history: list[float] = []  # the return of each evaluation
         self.seen: dict[tuple[Event, ...], float] = {}
@@ -230,13 +230,16 @@ class _Search:
 
 def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed: int = 0,
              weather: str | None = None, progress: Callable[[str], None] | None = print,
-             start: Iterable[str | os.PathLike | Schedule] = ()) -> SearchResult:
+             start: Iterable[str | os.PathLike | Schedule] = (), stop: Callable[[int, float], bool] | None = None,
+             n_random: int | None = None) -> SearchResult:
     """The best open-loop schedule found in ``budget`` DSSAT evaluations (random, then local search).
 
     ``start``: schedules (names, files or Schedules, e.g. those found for the site's other rewards) evaluated
     first, within the budget: the result is then at least as good as the best of them. Deterministic for a
     ``seed`` and ``start``; ``progress`` gets a line per new best and every ``PROGRESS_EVERY`` evaluations
-    (None: silent). Ctrl-C ends the search early with the best so far (``schedule.search.interrupted``).
+    (None: silent). Ctrl-C, or ``stop(evaluations, best return)`` returning True after an evaluation, ends the
+    search early with the best so far (``schedule.search.interrupted``). ``n_random``: random schedules
+    before the local search (default ``RANDOM_SHARE`` of the budget; a warm start may need none).
     """
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise ConfigError(f"budget={budget!r} must be a positive integer (DSSAT evaluations)")
@@ -250,7 +253,7 @@ def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed:
     interrupted, said = False, 0  # said: evaluations at the last progress line
     with ScheduleEvaluator(spec.name, reward, weather, weather_seed=FIXED_WEATHER_SEED) as evaluator, \
             _stop_on_interrupt() as flag:
-        search = _Search(evaluator, np.random.default_rng(seed), budget, [s.events for s in starts])
+        search = _Search(evaluator, np.random.default_rng(seed), budget, [s.events for s in starts], n_random)
         history, proposals = search.history, 0
         try:
             while len(history) < budget and proposals < PROPOSALS_PER_EVALUATION * budget and not flag["stop"]:
@@ -262,6 +265,8 @@ def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed:
                     say(_progress_line(spec.name, label, len(history), budget, search.best,
                                        time.perf_counter() - started))
                     said = len(history)
+                if stop is not None and stop(len(history), search.best[1].returns["return"]):
+                    flag["stop"] = True
         except KeyboardInterrupt:  # a second Ctrl-C, or one outside the handler: keep what was found
             interrupted = True
         interrupted = interrupted or flag["stop"]
