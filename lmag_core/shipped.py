@@ -24,6 +24,7 @@ manifest alone.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
@@ -166,16 +167,30 @@ def frozen_fingerprint(agent) -> str | None:
 
 
 # -- loading ---------------------------------------------------------------------------------------------
+def _encoder_frozen(folder: Path) -> bool:
+    """Whether the agent in ``folder`` is an LM agent whose whole encoder is frozen (mode 'frozen')."""
+    from .agents.policy import LM_DIR
+
+    config = Path(folder) / LM_DIR / "config.json"
+    try:
+        return config.is_file() and json.loads(config.read_text()).get("mode") == "frozen"
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False  # Agent.load reports the damaged file
+
+
 def load(name: str, registry: Path = REGISTRY, label: str | None = None):
     """The shipped policy ``name`` as an :class:`~lmag_core.agents.policy.Agent` (float32 parameters).
 
     Files are checked against the manifest first; an LM agent's encoder is loaded offline from the user's
     copy and checked against the recorded fingerprint.
     """
+    from .agents.lm_models import shared_frozen_encoders
     from .agents.policy import Agent
 
     folder = verify(name, registry)
-    agent = Agent.load(folder)
+    # a wholly frozen encoder is only read: every such policy in the process shares one copy of it
+    with shared_frozen_encoders() if _encoder_frozen(folder) else contextlib.nullcontext():
+        agent = Agent.load(folder)
     encoder = entry(name, registry).get("encoder")
     if encoder and frozen_fingerprint(agent) != encoder["fingerprint"]:
         raise ModelNotAvailableError(

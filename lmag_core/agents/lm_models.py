@@ -18,6 +18,11 @@ DistilBERT's ``transformer.layer``) so that a Q-network can run, freeze and cach
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import threading
+import weakref
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -39,12 +44,68 @@ def drop_pooler(model: nn.Module) -> nn.Module:
     return model
 
 
+# Read-only encoders shared by the networks loaded within shared_frozen_encoders(), by (name, seed); weak, so
+# the copy goes when the last network on it does.
+_SHARED: weakref.WeakValueDictionary[tuple[str, int], nn.Module] = weakref.WeakValueDictionary()
+_SHARED_LOCK = threading.Lock()
+_SHARING: contextvars.ContextVar[bool] = contextvars.ContextVar("lmag_shared_frozen_encoders", default=False)
+
+
+@contextlib.contextmanager
+def shared_frozen_encoders() -> Iterator[None]:
+    """Within this block (in this thread), ``load_encoder`` returns one read-only copy per (name, seed).
+
+    For loading networks whose whole encoder is frozen (mode 'frozen') to evaluate them, e.g. shipped
+    policies (:func:`lmag_core.shipped.load`): each such network holds ~90 MB of MiniLM that no training
+    changes, so one copy serves them all (its parameters have ``requires_grad`` off). Never for a network
+    that trains encoder layers ('full', 'top-k'): it would train the other networks' copy too.
+    """
+    token = _SHARING.set(True)
+    try:
+        yield
+    finally:
+        _SHARING.reset(token)
+
+
+@contextlib.contextmanager
+def _quiet_loading() -> Iterator[None]:
+    """transformers' "Loading weights" progress bar off (it lands in widget and notebook outputs)."""
+    from transformers.utils import logging
+
+    was_on = logging.is_progress_bar_enabled()
+    logging.disable_progress_bar()
+    try:
+        yield
+    finally:
+        if was_on:
+            logging.enable_progress_bar()
+
+
 def load_encoder(name_or_path: str = MINILM, *, seed: int = 0) -> nn.Module:
     """A Hugging Face encoder (``BertModel``/``DistilBertModel``), loaded offline; see the module docstring.
 
     A Q-network built on the returned model takes over its modules (it freezes and re-wires them), so load
-    one model per network.
+    one model per network; within :func:`shared_frozen_encoders` the same read-only model is returned for
+    the same name and seed.
     """
+    if not _SHARING.get():
+        with _quiet_loading():
+            return _load_encoder(name_or_path, seed)
+    with _SHARED_LOCK:
+        model = _SHARED.get((name_or_path, seed))
+        if model is None:
+            with _quiet_loading():
+                model = _load_encoder(name_or_path, seed)
+            model.requires_grad_(False)
+            model.eval()
+            # a network keeps the model's parts, not the model: its embeddings hold it, so it lives as
+            # long as a network does (a plain attribute, not a submodule: no cycle in modules())
+            object.__setattr__(model.embeddings, "_lmag_shared_model", model)
+            _SHARED[(name_or_path, seed)] = model
+        return model
+
+
+def _load_encoder(name_or_path: str, seed: int) -> nn.Module:
     from transformers import AutoConfig, AutoModel, DistilBertConfig, DistilBertModel
 
     if name_or_path in MINILM_ALIASES:
