@@ -36,7 +36,10 @@ class RewardWeightsWidget:
     def __init__(self, preset: str = "RF1", on_change: Callable[[RewardWeights], None] | None = None):
         self._callbacks: list[Callable[[RewardWeights], None]] = [on_change] if on_change else []
         self._syncing = False
-        self.preset = W.Dropdown(options=[*PRESETS, CUSTOM], value=preset if preset in PRESETS else CUSTOM,
+        # a preset name (any case) or weights as as_weights reads them; anything else is refused, not RF1
+        weights = as_weights(preset)
+        match = next((k for k, p in PRESETS.items() if p == weights), None)
+        self.preset = W.Dropdown(options=[*PRESETS, CUSTOM], value=match or CUSTOM,
                                  description="Reward", layout=W.Layout(width="180px"))
         self.sliders = {
             name: W.FloatSlider(value=0.0, min=0.0, max=top, step=step, readout_format=".3f",
@@ -48,7 +51,7 @@ class RewardWeightsWidget:
         self.apply_button = W.Button(description="Apply", tooltip="use the typed weights")
         self.message = W.HTML()
         self.equation = W.HTMLMath()
-        self._weights = as_weights(preset) if preset in PRESETS else PRESETS["RF1"]
+        self._weights = weights
         self.preset.observe(lambda change: self.on_preset(change["new"]), names="value")
         for slider in self.sliders.values():
             slider.observe(lambda change: self.on_slider(), names="value")
@@ -78,6 +81,8 @@ class RewardWeightsWidget:
 
     # -- handlers -----------------------------------------------------------------------------
     def on_preset(self, name: str) -> None:
+        if name != CUSTOM and (not isinstance(name, str) or name not in PRESETS):
+            raise InvalidWeightsError(f"unknown reward preset {name!r}; presets: {', '.join(PRESETS)} or {CUSTOM!r}")
         if name in PRESETS and not self._syncing:
             self._set(PRESETS[name])
 
@@ -89,6 +94,10 @@ class RewardWeightsWidget:
 
     def on_apply_text(self, text: str | None = None) -> bool:
         """Use the typed weights; on bad input show why and keep the current weights. True if applied."""
+        if text is not None and not isinstance(text, str):  # the box holds text; show why, as for bad text
+            self.message.value = (f"<span style='color:#b00020'><b>Not applied:</b> typed weights must be text, "
+                                  f"got {html.escape(repr(text))}</span>")
+            return False
         if text is not None:
             self.text.value = text
         try:

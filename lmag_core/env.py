@@ -15,11 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 from . import actions as act
-from .baselines import make_baseline
+from .arguments import choice, integer, number, shown
+from .baselines import BASELINES, make_baseline
 from .dssat.sites import get_site
-from .errors import SeasonNotMaturedWarning
+from .errors import ConfigError, LmagError, SeasonNotMaturedWarning
 from .rewards import PRESETS, RewardWeights, as_weights
-from .simulator import SeasonSimulator
+from .simulator import LOOKAHEADS, SeasonSimulator
 from .variables import (
     ALL_VARIABLES,
     VARIABLES,
@@ -33,6 +34,7 @@ from .variables import (
 
 MODES = ("all", "fertilization", "irrigation")
 OBSERVATIONS = ("dict", "vector")  # the observation formats: a Dict of 1-D Boxes, or one flat Box
+MAX_START_OFFSET_DAYS = 365  # a season starts at most a year before its experiment (the soil's initial state)
 
 
 def _from_simulator(name: str, doc: str) -> property:
@@ -122,17 +124,29 @@ class DSSATMaizeEnv(gym.Env):
         observation: str = "dict",
         render_mode: str | None = None,
     ):
-        site_spec = get_site(site)
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
-        if action_format not in ("discrete", "dict"):
-            raise ValueError(f"action_format must be 'discrete' or 'dict', not {action_format!r}")
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation must be one of {OBSERVATIONS}, not {observation!r}")
-        self.mode, self.action_format, self.observation_format = mode, action_format, observation
+        # Every argument is checked here, before DSSAT runs: a refusal is one line naming the value.
+        try:
+            site_spec = get_site(site)
+        except LmagError:
+            raise
+        except (KeyError, TypeError, ValueError) as err:  # a spec dict that is not one
+            raise ConfigError(f"site={shown(site)} is not a site spec ({err}); give a site name") from None
+        self.mode = choice("mode", mode, MODES)
+        self.action_format = choice("action_format", action_format, ("discrete", "dict"))
+        self.observation_format = choice("observation", observation, OBSERVATIONS)
+        self.render_mode = choice("render_mode", render_mode, self.metadata["render_modes"], allow_none=True)
+        if weather is not None and (not isinstance(weather, str) or weather not in site_spec.weather_modes):
+            raise ConfigError(f"site {site_spec.name!r} offers weather {', '.join(site_spec.weather_modes)} (or None: "
+                              f"{site_spec.default_weather}), not {shown(weather)}")
         self.weights = as_weights(reward)
-        self.baseline_name = baseline or site_spec.baseline
-        self.render_mode = render_mode
+        self.baseline_name = choice("baseline", baseline, BASELINES, allow_none=True) or site_spec.baseline
+        n_cap_kg_ha = number("n_cap_kg_ha", n_cap_kg_ha, 0.0)
+        irrigation_cap_mm = number("irrigation_cap_mm", irrigation_cap_mm, 0.0)
+        # DSSAT refuses a start after planting (a negative offset); earlier than a year is no longer the site's soil
+        start_offset_days = integer("start_offset_days", start_offset_days, 0, MAX_START_OFFSET_DAYS)
+        lookahead = choice("lookahead", lookahead, LOOKAHEADS)
+        timeout_s = number("timeout_s", timeout_s, 0.0, low_open=True)
+        years = _years(years, weather or site_spec.default_weather)
         self.simulator = SeasonSimulator(
             site_spec,
             weather or site_spec.default_weather,
@@ -261,6 +275,18 @@ class DSSATMaizeEnv(gym.Env):
     current_date = _from_simulator("date", "The date of the current observation.")
     season = _from_simulator("season", "The DSSAT run the observation came from (days up to now are final).")
     management = _from_simulator("management", "The management applied so far (date → amounts).")
+
+
+def _years(years, weather: str) -> list[int] | None:
+    """``years`` checked: None, or a non-empty list of integers, for historical weather only."""
+    if years is None:
+        return None
+    if weather != "historical":
+        raise ConfigError(f"years={shown(years)} is for historical weather only, not {weather!r}; "
+                          "pass weather='historical' or leave years out")
+    if isinstance(years, str | bytes | dict) or not isinstance(years, list | tuple | set | frozenset) or not years:
+        raise ConfigError(f"years={shown(years)} is not a non-empty list of years; give e.g. years=[1982, 1983]")
+    return [integer("years[...]", y) for y in years]
 
 
 DSSATMaizeEnv.__doc__ = DSSATMaizeEnv.__doc__.replace("{observations}", observation_table())

@@ -63,3 +63,11 @@ class UnknownPolicyError(LmagError, KeyError):
 
 class ShippingError(LmagError):
     """A trained agent that cannot be shipped as asked (name, training mode, size budget); says what to do."""
+
+
+class PolicyNotFoundError(LmagError, FileNotFoundError):
+    """A policy or schedule named by a path or name that is neither a known name nor an existing file or folder."""
+
+
+class SeasonStateError(LmagError, RuntimeError):
+    """A call the season's state does not allow: a step before reset, after the season ended, or after close."""

@@ -17,6 +17,7 @@ from .dssat.filex import Management, write_filex
 from .dssat.outputs import SimulatedSeason
 from .dssat.runner import DSSATRunner
 from .dssat.sites import WEATHER_MODES, SeasonSetup, Site, season_setup
+from .errors import ConfigError, SeasonStateError
 
 LOOKAHEADS = ("adaptive", "maturity", "next-day")
 
@@ -67,9 +68,9 @@ class SeasonSimulator:
         timeout_s: float = 60.0,
     ):
         if weather not in WEATHER_MODES or weather not in site.weather_modes:
-            raise ValueError(f"site {site.name!r} offers weather {list(site.weather_modes)}, not {weather!r}")
+            raise ConfigError(f"site {site.name!r} offers weather {list(site.weather_modes)}, not {weather!r}")
         if lookahead not in LOOKAHEADS:
-            raise ValueError(f"lookahead must be one of {LOOKAHEADS}, not {lookahead!r}")
+            raise ConfigError(f"lookahead must be one of {LOOKAHEADS}, not {lookahead!r}")
         self.site, self.weather, self.lookahead = site, weather, lookahead
         self.start_offset_days = int(start_offset_days)
         self.n_cap_kg_ha, self.irrigation_cap_mm = float(n_cap_kg_ha), float(irrigation_cap_mm)
@@ -79,7 +80,7 @@ class SeasonSimulator:
             self.years = sorted(years) if years else available
             missing = sorted(set(self.years) - set(available))
             if missing or not self.years:
-                raise ValueError(
+                raise ConfigError(
                     f"no weather files for years {missing or self.years} at site {site.name!r}; available: {available}"
                 )
         else:
@@ -159,8 +160,8 @@ class SeasonSimulator:
     # -- the season ------------------------------------------------------------------------------
     def reset(self, setting: WeatherSetting) -> None:
         """Start a season under ``setting``: day 0, no management."""
-        if setting != self.setting or self._null_season is None:
-            self._prepare(setting)
+        if setting != self.setting or self._null_season is None or self.runner is None:
+            self._prepare(setting)  # a closed simulator (no runner) starts a new DSSAT process
             self._null_season = self.run(Management(), None)
         self._runs_at_reset = self.runs
         self.management = Management()
@@ -172,11 +173,13 @@ class SeasonSimulator:
         self.cumulative_irrigation_mm = 0.0
 
     def check_open(self) -> None:
-        """Raise RuntimeError unless a season is under way (reset, not yet terminated)."""
+        """Raise SeasonStateError (a RuntimeError) unless a season is under way (reset, not yet terminated)."""
+        if self.runner is None and self.season is not None:
+            raise SeasonStateError("the environment is closed; call reset() to start a new season, or make a new one")
         if self.season is None:
-            raise RuntimeError("call reset() before step()")
+            raise SeasonStateError("step() before reset(): call reset() first")
         if self.terminated:
-            raise RuntimeError("the season is over (terminated); call reset()")
+            raise SeasonStateError("the season is over (terminated); call reset() to start a new one")
 
     def advance(self, n_kg_ha: float, irrigation_mm: float) -> tuple[float, float]:
         """Apply the amounts on the next day and move to it; returns the amounts applied (0 past a cap)."""

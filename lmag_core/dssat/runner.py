@@ -12,6 +12,7 @@ import functools
 import os
 import re
 import subprocess
+import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -294,7 +295,7 @@ class DSSATRunner:
                 raise DSSATRunError("DSSAT failed")
             return parse_season(self.folder, start, forced_end, reuse)
         except DSSATRunError as e:
-            raise DSSATRunError(f"{e}\n{self.diagnostics(proc.stdout)}") from None
+            raise DSSATRunError(self._failure(str(e).splitlines()[0], proc.stdout)) from None
 
     def _batch_server(self, filex: str, env: dict[str, str]) -> BatchServer:
         """The live batch server for this FileX's weather (restarted when start, seed or method change)."""
@@ -310,6 +311,20 @@ class DSSATRunner:
         if getattr(self, "_server", None) is not None:  # None too when __init__ failed before it
             self._server.close()
             self._server = None
+
+    def _failure(self, what: str, stdout: str) -> str:
+        """One line: what failed, DSSAT's error in its words, and a kept file with all it wrote (the working
+        folder goes with the runner)."""
+        error = self.folder / "ERROR.OUT"
+        lines = error.read_text(errors="replace").splitlines() if error.exists() else []
+        # ERROR.OUT is a header (lines with '*', 'KEY   :', the FileX and treatment) and then the error itself
+        said = [ln.strip() for ln in lines if ln.strip() and not ln.startswith("*") and not re.match(r"^\s*[A-Z][A-Z0-9 ]*\s:(\s|$)", ln)
+                and ", Trt" not in ln and not ln.startswith("Additional information")]
+        fd, kept = tempfile.mkstemp(prefix="dssat-failure-", suffix=".txt")
+        with os.fdopen(fd, "w") as f:
+            f.write(self.diagnostics(stdout) + "\n")
+        words = " ".join(" ".join(said).split())[:300] or "no ERROR.OUT"
+        return f"{what}: DSSAT says: {words}; all DSSAT wrote is in {kept}"
 
     def diagnostics(self, stdout: str) -> str:
         """DSSAT's own words: ERROR.OUT/MODEL.ERR, the end of WARNING.OUT and of stdout."""
