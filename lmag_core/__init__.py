@@ -29,8 +29,9 @@ from .variables import STATE_VARIABLES, VARIABLES, flat_names, variable
 
 __version__ = "0.1.0"
 
-# order_enforce off: the environment itself refuses a step before reset, with a SeasonStateError (an LmagError)
-register(id="lmag/DSSATMaize-v0", entry_point="lmag_core.env:DSSATMaizeEnv", order_enforce=False)
+# order_enforce off: the environment itself refuses a step before reset, with a SeasonStateError (an LmagError);
+# make_env, not the class: see its docstring
+register(id="lmag/DSSATMaize-v0", entry_point="lmag_core.env:make_env", order_enforce=False)
 
 __all__ = [
     "BASELINES", "N_ACTIONS", "PRESETS", "STATE_VARIABLES", "VARIABLES",

@@ -18,7 +18,7 @@ from . import actions as act
 from .arguments import choice, integer, number, shown
 from .baselines import BASELINES, make_baseline
 from .dssat.sites import get_site
-from .errors import ConfigError, LmagError, SeasonNotMaturedWarning
+from .errors import ConfigError, DataFileError, LmagError, SeasonNotMaturedWarning
 from .rewards import PRESETS, RewardWeights, as_weights
 from .simulator import LOOKAHEADS, SeasonSimulator
 from .variables import (
@@ -123,7 +123,12 @@ class DSSATMaizeEnv(gym.Env):
         timeout_s: float = 60.0,
         observation: str = "dict",
         render_mode: str | None = None,
+        **unknown: Any,
     ):
+        if unknown:  # a misspelt keyword is refused by name, not as Python's TypeError
+            raise ConfigError(f"DSSATMaizeEnv has no keyword {', '.join(map(repr, unknown))}; its keywords: site, "
+                              "weather, mode, reward, action_format, baseline, n_cap_kg_ha, irrigation_cap_mm, "
+                              "start_offset_days, years, lookahead, timeout_s, observation, render_mode")
         # Every argument is checked here, before DSSAT runs: a refusal is one line naming the value.
         try:
             site_spec = get_site(site)
@@ -145,18 +150,24 @@ class DSSATMaizeEnv(gym.Env):
         # DSSAT refuses a start after planting (a negative offset); earlier than a year is no longer the site's soil
         start_offset_days = integer("start_offset_days", start_offset_days, 0, MAX_START_OFFSET_DAYS)
         lookahead = choice("lookahead", lookahead, LOOKAHEADS)
-        timeout_s = number("timeout_s", timeout_s, 0.0, low_open=True)
+        timeout_s = number("timeout_s", timeout_s, 1.0)  # one DSSAT season takes ~0.1 s; below 1 s runs fail at random
         years = _years(years, weather or site_spec.default_weather)
-        self.simulator = SeasonSimulator(
-            site_spec,
-            weather or site_spec.default_weather,
-            years=years,
-            start_offset_days=start_offset_days,
-            lookahead=lookahead,
-            n_cap_kg_ha=n_cap_kg_ha,
-            irrigation_cap_mm=irrigation_cap_mm,
-            timeout_s=timeout_s,
-        )
+        try:
+            self.simulator = SeasonSimulator(
+                site_spec,
+                weather or site_spec.default_weather,
+                years=years,
+                start_offset_days=start_offset_days,
+                lookahead=lookahead,
+                n_cap_kg_ha=n_cap_kg_ha,
+                irrigation_cap_mm=irrigation_cap_mm,
+                timeout_s=timeout_s,
+            )
+        except DataFileError as err:
+            if not start_offset_days:
+                raise
+            # the earlier start needs weather the file may not have: say which argument asked for it
+            raise DataFileError(f"start_offset_days={start_offset_days}: {err}; give a smaller offset") from None
         # Names of the flat observation's entries, schema order, sw expanded (the order of "vector").
         self.observation_names: tuple[str, ...] = flat_names(self.n_layers, ALL_VARIABLES)
         boxes = {v.name: self._box(v) for v in VARIABLES}
@@ -275,6 +286,12 @@ class DSSATMaizeEnv(gym.Env):
     current_date = _from_simulator("date", "The date of the current observation.")
     season = _from_simulator("season", "The DSSAT run the observation came from (days up to now are final).")
     management = _from_simulator("management", "The management applied so far (date → amounts).")
+
+
+def make_env(**kwargs: Any) -> DSSATMaizeEnv:
+    """What ``gym.make("lmag/DSSATMaize-v0", ...)`` calls: a function, not the class, so that gym.make leaves
+    ``render_mode`` to the environment's own check (it calls string methods on a value it does not know)."""
+    return DSSATMaizeEnv(**kwargs)
 
 
 def _years(years, weather: str) -> list[int] | None:

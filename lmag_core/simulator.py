@@ -220,7 +220,14 @@ class SeasonSimulator:
             horizon = (1 if gap == 1 else 2 * gap) if gap is not None else None
             if horizon is None:
                 return None
-        return self.season.date(day + horizon)
+        # a run that ends before the crop emerges has no crop output at all (start_offset_days > 0): run past it
+        return self.season.date(max(day + horizon, self._first_crop_day))
+
+    @property
+    def _first_crop_day(self) -> int:
+        """The first day of the season with days after planting > 0 (0 when the season starts planted)."""
+        dap = np.asarray(self._null_season.values["dap"]).reshape(-1)
+        return int(np.argmax(dap > 0)) if (dap > 0).any() else 0
 
     @property
     def terminated(self) -> bool:
