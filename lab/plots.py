@@ -196,6 +196,23 @@ def returns_figure(table: pd.DataFrame, columns: Sequence[str] = tuple(PRESETS),
     return _figure(fig, widget)
 
 
+def returns_heatmap(table: pd.DataFrame, columns: Sequence[str] = tuple(PRESETS), widget: bool = False,
+                    height: int | None = None) -> go.Figure:
+    """Policy × reward: each cell's colour is its return as a share of the best under that reward (0 and
+    below alike), its text the return itself, so one policy at -18,000 $/ha leaves the others readable."""
+    values = table.set_index("policy")[list(columns)].astype(float)
+    best = values.max().where(lambda b: b > 0, 1.0)  # a reward where nothing gains: shares of 1
+    share = (values / best).clip(lower=0.0, upper=1.0)
+    fig = go.Figure(go.Heatmap(z=share.to_numpy(), x=list(columns), y=[str(p) for p in values.index],
+                               text=[[f"{v:,.0f}" for v in row] for row in values.to_numpy()],
+                               texttemplate="%{text}", colorscale="Viridis", zmin=0.0, zmax=1.0,
+                               colorbar=dict(title="share of<br>the best"),
+                               hovertemplate="%{y} under %{x}: %{text} $/ha<extra></extra>"))
+    fig.update_layout(height=height or 120 + 28 * len(values), title="Season return under each reward",
+                      yaxis=dict(autorange="reversed"), margin=dict(l=200, r=20, t=50, b=40))
+    return _figure(fig, widget)
+
+
 RETURN_FLOOR = -500.0  # learning curves start thousands of $/ha below zero: drawn at the floor, as ▼
 
 

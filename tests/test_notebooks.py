@@ -14,7 +14,7 @@ from papermill.exceptions import PapermillExecutionError
 # Small parameters per notebook (defaults are already small; these keep the test run short).
 SMALL = {
     "00_quickstart": {"sentence_days": [0, 30]},
-    "01_reward_weights": {"policies": ["florida-guideline", "null"]},
+    "01_reward_weights": {"policies": ["florida-guideline", "null"], "best_schedule_s": 5.0},
     "02_step_through_a_season": {"steps": 3},
     "03_train_an_agent": {"episodes": 1},
     "04_paper_results": {},
