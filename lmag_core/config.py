@@ -17,6 +17,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from .arguments import shown as _shown
 from .errors import ConfigError
 
 
@@ -34,39 +35,48 @@ def _check(owner: str, name: str, hint: Any, value: Any) -> Any:
                 return _check(owner, name, option, value)
             except ConfigError as err:
                 errors.append(str(err))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}={value!r} is none of {hint}")
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}={_shown(value)} is none of {hint}")
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         if isinstance(value, hint):
             return value
         if isinstance(value, dict) and issubclass(hint, JSONConfig):
             return hint.from_dict(value)
-        raise ConfigError(f"{where} must be a {hint.__name__} or a dict of its fields, got {value!r}")
+        raise ConfigError(f"{where} must be a {hint.__name__} or a dict of its fields, got {_shown(value)}")
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} must be a list, got {value!r}")
+            raise ConfigError(f"{where} must be a list, got {_shown(value)}")
         item = typing.get_args(hint)[0]
         return tuple(_check(owner, f"{name}[{i}]", item, v) for i, v in enumerate(value))
     if origin is dict or hint is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a dict, got {value!r}")
+            raise ConfigError(f"{where} must be a dict, got {_shown(value)}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
+            raise ConfigError(f"{where} must be true or false, got {_shown(value)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
+            raise ConfigError(f"{where} must be an integer, got {_shown(value)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ConfigError(f"{where} must be a finite number, got {value!r}")
+            raise ConfigError(f"{where} must be a finite number, got {_shown(value)}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
+            raise ConfigError(f"{where} must be a string, got {_shown(value)}")
         return value
     return value
+
+
+def check_fields(config: Any) -> None:
+    """Check (and convert, as ``from_dict`` does) every field of the dataclass ``config`` against its annotation,
+    so that a config built directly is refused as a JSON one is; ConfigError naming the field otherwise."""
+    owner = type(config).__name__
+    hints = typing.get_type_hints(type(config))
+    for f in fields(config):
+        object.__setattr__(config, f.name, _check(owner, f.name, hints[f.name], getattr(config, f.name)))
 
 
 class JSONConfig:
@@ -80,6 +90,8 @@ class JSONConfig:
     @classmethod
     def from_dict(cls, data: dict):
         """Inverse of ``to_dict``: unknown keys, another format version or a value of the wrong type raise."""
+        if not isinstance(data, dict):  # e.g. a JSON file that holds a list
+            raise ConfigError(f"{cls.__name__} must be a dict of its fields, got {_shown(data)}")
         data = dict(data)
         version = data.pop("format_version", cls.format_version)
         if version != cls.format_version:
@@ -88,6 +100,11 @@ class JSONConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"unknown {cls.__name__} keys: {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        required = [f.name for f in fields(cls) if f.init and f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING]
+        missing = [name for name in required if name not in data]
+        if missing:
+            raise ConfigError(f"{cls.__name__} lacks the keys {', '.join(missing)}; give them (keys: {', '.join(sorted(known))})")
         hints = typing.get_type_hints(cls)
         values = {k: _check(cls.__name__, k, hints[k], v) for k, v in data.items()}
         try:
@@ -117,7 +134,7 @@ class JSONConfig:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:  # missing, not text, not JSON
             raise ConfigError(f"{path}: not a readable {cls.__name__} JSON file ({err})") from None
         try:
             return cls.from_dict(data)

@@ -18,6 +18,8 @@ MAX_WEIGHT = 1e6
 # What one season can hold at most, per reward term (kg/ha of grain, kg N/ha, mm, kg N/ha leached): bounds a
 # return, so that a config can refuse weights whose returns cannot be finite before anything runs.
 SEASON_TERM_BOUND = 1e5
+# The largest scaled return a run may train on: its square (the TD loss) stays far inside float32 (3.4e38).
+TRAINABLE_RETURN = 1e15
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,11 @@ scalars = st.one_of(
     st.text(max_size=12), st.binary(max_size=4),
 )
 anything = st.one_of(scalars, st.lists(scalars, max_size=4), st.dictionaries(st.text(max_size=4), scalars, max_size=2))
+# What a JSON file can hold (no bytes).
+json_scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=True, allow_infinity=True),
+                         st.text(max_size=12))
+json_anything = st.one_of(json_scalars, st.lists(json_scalars, max_size=4),
+                          st.dictionaries(st.text(max_size=4), json_scalars, max_size=2))
 # Floats of every size and kind, as weights, caps and budgets.
 any_float = st.floats(allow_nan=True, allow_infinity=True)
 

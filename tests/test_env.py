@@ -350,9 +350,15 @@ def test_bad_input_raises_clear_errors():
 def test_dssat_failure_carries_dssats_message():
     env = DSSATMaizeEnv(site="florida")
     (env.simulator.runner.folder / "w" / "UFGA.CLI").unlink()  # break the run: no climate file for WGEN
-    with pytest.raises(lmag_core.DSSATRunError, match="(?s)WARNING.OUT|stdout"):
+    with pytest.raises(lmag_core.DSSATRunError, match="DSSAT says: Weather file not found") as err:
         env.simulator.run(Management(), None)
     env.close()
+    # one line for the user; all DSSAT wrote (ERROR.OUT, WARNING.OUT, its stdout) in the file it names
+    message = str(err.value)
+    assert "\n" not in message
+    kept = Path(message.rsplit(" is in ", 1)[1])
+    assert "--- ERROR.OUT" in kept.read_text() and "--- DSSAT stdout" in kept.read_text()
+    kept.unlink()
 
 
 def test_gym_dssat_start_offset_starts_four_weeks_earlier():

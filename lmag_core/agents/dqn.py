@@ -107,9 +107,15 @@ class DQNConfig(JSONConfig):
     extra: dict = field(default_factory=dict)  # free-form notes stored with the run (not used by training)
 
     def __post_init__(self) -> None:
-        self.mlp_hidden_sizes = tuple(int(h) for h in self.mlp_hidden_sizes)
-        if isinstance(self.lm, dict):
-            self.lm = LMQNetworkConfig.from_dict(self.lm)
+        from lmag_core.config import check_fields
+        from lmag_core.dssat.sites import WEATHER_MODES, available_sites
+        from lmag_core.rewards import TRAINABLE_RETURN, as_weights
+
+        check_fields(self)  # each field's type, as from_dict checks it (a dict for lm becomes its config)
+        if self.site not in available_sites():
+            raise ConfigError(f"site must be one of {', '.join(available_sites())}, not {self.site!r}")
+        if self.weather is not None and self.weather not in WEATHER_MODES:
+            raise ConfigError(f"weather must be one of {', '.join(WEATHER_MODES)} or None, not {self.weather!r}")
         for name, choices in (("agent", AGENTS), ("loss", LOSSES), ("env_mode", ENV_MODES), ("recipe", RECIPES)):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"{name} must be one of {', '.join(choices)}, not {getattr(self, name)!r}")
@@ -163,6 +169,18 @@ class DQNConfig(JSONConfig):
             raise ConfigError(f"explore_skip_days must be a positive integer or None, got {self.explore_skip_days!r}")
         if self.epsilon_decay_steps is not None and self.epsilon_decay_steps < 1:
             raise ConfigError(f"epsilon_decay_steps must be a positive integer or None, got {self.epsilon_decay_steps}")
+        try:  # refused before anything is written: a run on weights whose returns are not finite learns nan
+            weights = as_weights(self.reward)
+        except ConfigError:
+            raise
+        except ValueError as err:
+            raise ConfigError(f"reward: {err}") from None
+        if not self.reward_scale > 0:
+            raise ConfigError(f"reward_scale must be a positive number, got {self.reward_scale!r}")
+        if weights.return_bound() * self.reward_scale > TRAINABLE_RETURN:
+            raise ConfigError(f"reward {self.reward!r} with reward_scale={self.reward_scale!r} makes returns up to "
+                              f"{weights.return_bound() * self.reward_scale:.3g}, beyond the {TRAINABLE_RETURN:g} a "
+                              "Q-network can learn in float32; give smaller weights or a smaller reward_scale")
 
     @classmethod
     def for_agent(cls, agent: str, recipe: str = "paper", **overrides) -> DQNConfig:
@@ -195,7 +213,8 @@ class DQN:
         self.q_network = agent.network
         self.target_network = agent.make_target()
         self.trainable = agent.trainable_parameters()  # collected once: walking the LM's module tree costs ms
-        self.optimizer = torch.optim.Adam(self._parameter_groups(), lr=config.learning_rate)
+        # foreach: one kernel per step for all tensors, the same arithmetic as the per-tensor loop (tested)
+        self.optimizer = torch.optim.Adam(self._parameter_groups(), lr=config.learning_rate, foreach=True)
         # what a sync moves: the tensors the two networks do not share. The LM's frozen encoder (22M weights) is
         # shared with the target, so copying or averaging it onto itself changed nothing and cost more than the
         # rest of an update.
@@ -205,6 +224,7 @@ class DQN:
                             [*self.q_network.parameters(), *self.q_network.buffers()], strict=True)
             if t is not o and t.is_floating_point()
         ]
+        self._sync_pairs = ([t for t, _ in self.synced], [o for _, o in self.synced])
         self.updates = 0
 
     def _parameter_groups(self) -> list[dict]:
@@ -224,7 +244,12 @@ class DQN:
     def td_target(self, samples: ReplaySamples) -> torch.Tensor:
         c = self.config
         with torch.no_grad():
-            next_q = self.agent.q_of(self.target_network, samples.next_observations)
+            if c.advantage_learning:  # the target network on next and current states in one forward
+                both = self.agent.q_of(self.target_network,
+                                       torch.cat([samples.next_observations, samples.observations]))
+                next_q, q_here = both.split(len(samples.rewards))
+            else:
+                next_q = self.agent.q_of(self.target_network, samples.next_observations)
             if c.double_dqn:
                 best = self.agent.q_of(self.q_network, samples.next_observations).argmax(dim=1, keepdim=True)
                 next_value = next_q.gather(1, best).squeeze(1)
@@ -236,7 +261,6 @@ class DQN:
             if c.advantage_learning:
                 # Bellemare et al. 2016: the greedy action keeps its target, every other action's falls by α
                 # times its gap, so gaps of a few dollars (one irrigation) grow by 1/(1-α) over the fit's noise
-                q_here = self.agent.q_of(self.target_network, samples.observations)
                 taken = q_here.gather(1, samples.actions[:, None]).squeeze(1)
                 target = target - c.advantage_learning * (q_here.max(dim=1).values - taken)
             if c.return_bound and samples.returns is not None:
@@ -267,18 +291,18 @@ class DQN:
         self.optimizer.zero_grad()
         loss.backward()
         if c.grad_clamp is not None:
-            for p in self.trainable:
-                if p.grad is not None:
-                    p.grad.clamp_(-c.grad_clamp, c.grad_clamp)
+            grads = [p.grad for p in self.trainable if p.grad is not None]
+            torch._foreach_clamp_min_(grads, -c.grad_clamp)
+            torch._foreach_clamp_max_(grads, c.grad_clamp)
         self.optimizer.step()
         self.updates += 1
         return {"loss": float(loss.detach()), "q": float(q.detach().mean())}
 
     def sync_target(self) -> None:
         """Hard copy (tau=1, the paper) or Polyak average of the online weights into the target network."""
+        targets, onlines = self._sync_pairs
         with torch.no_grad():
-            for target, online in self.synced:
-                if self.config.tau >= 1.0:
-                    target.copy_(online)
-                else:
-                    target.lerp_(online, self.config.tau)
+            if self.config.tau >= 1.0:
+                torch._foreach_copy_(targets, onlines)
+            else:
+                torch._foreach_lerp_(targets, onlines, self.config.tau)
