@@ -28,10 +28,14 @@ setup: $(VENV)/.installed
 
 # Jupyter's token stays on (on a shared teaching server anyone reaching the port would run code as you):
 # open the URL with ?token=... that Jupyter prints, or set a password with `jupyter lab password`.
+# A class's lab opens quiet: no "notified about Jupyter news?" prompt, no news or update fetched
+# (lab/jupyterlab/overrides.json sets the notification defaults; a user's own setting still wins).
+LAB_QUIET = --LabApp.app_settings_dir=$(CURDIR)/lab/jupyterlab --LabApp.news_url=None \
+	  --LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate
 lab: setup
 	@echo "JupyterLab on port $(PORT): open the http://127.0.0.1:$(PORT)/lab?token=... URL printed below (Ctrl-C to stop)"
 	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
-	  --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
+	  --ServerApp.root_dir=notebooks $(LAB_QUIET) $(if $(filter 0,$(shell id -u)),--allow-root)
 
 lint: setup
 	$(VENV)/bin/ruff check .

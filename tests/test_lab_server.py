@@ -1,5 +1,7 @@
-"""`make lab` keeps Jupyter's token on: a request without it is refused, one with the printed token is served."""
+"""`make lab` keeps Jupyter's token on (a request without it is refused, one with the printed token is served) and
+opens quiet (no Jupyter news prompt)."""
 
+import json
 import os
 import re
 import signal
@@ -61,6 +63,11 @@ def test_make_lab_serves_only_with_its_token(tmp_path):
         assert status(api) == 403  # no token: refused
         assert status(f"{api}?token=wrong{token}") == 403
         assert status(f"{api}?token={token}") == 200
+        notification = f"http://127.0.0.1:{port}/lab/api/settings/@jupyterlab/apputils-extension:notification"
+        with urllib.request.urlopen(f"{notification}?token={token}", timeout=10) as response:
+            defaults = json.load(response)["schema"]["properties"]  # overrides.json sets the defaults
+        assert defaults["fetchNews"]["default"] == "false"  # the page asks about news only when it is 'none'
+        assert defaults["checkForUpdates"]["default"] is False
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
