@@ -11,7 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from . import runs, shipped
+from .arguments import shown
 from .baselines import BASELINES, make_baseline
+from .errors import ConfigError, InvalidPolicyError, PolicyNotFoundError
 from .policy import MANUAL, ManualPolicy, Policy
 
 
@@ -30,8 +32,16 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
     ``schedule:<site>/<reward>`` e.g. ``schedule:florida-1982/RF1``, a schedule ``.json`` file, or a folder
     holding ``schedule.json``) gives a :class:`~lmag_core.schedule.SchedulePolicy`.
     """
+    if not isinstance(which, str) or which not in runs.POINTERS:
+        raise ConfigError(f"which must be one of {', '.join(map(repr, runs.POINTERS))} (a run's checkpoint), "
+                          f"not {shown(which)}")
+    if name is not None and not isinstance(name, str):
+        raise ConfigError(f"name must be a string (the policy's label) or None, not {shown(name)}")
     if isinstance(spec, Policy):
         return spec
+    if isinstance(spec, str) and not spec.strip():  # Path("") would be the current folder
+        raise PolicyNotFoundError(f"policy {spec!r} is empty: give a baseline name ({', '.join(BASELINES)}), "
+                                  f"{MANUAL!r}, a shipped policy's name, or an agent or run folder")
     if isinstance(spec, str) and spec == MANUAL:
         return ManualPolicy()
     if isinstance(spec, str) and spec in BASELINES:
@@ -44,8 +54,8 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
         return shipped.load(spec, label=name)
     if isinstance(spec, str | os.PathLike):
         path = Path(spec)
-        if not runs.is_agent_folder(path) and not path.is_dir():
-            raise FileNotFoundError(
+        if not runs.is_agent_folder(path) and not runs.is_run_folder(path):
+            raise PolicyNotFoundError(
                 f"unknown policy {os.fspath(spec)!r}: not a baseline ({', '.join(BASELINES)}), {MANUAL!r}, "
                 "or an agent or run folder"
             )
@@ -65,5 +75,5 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
                 raise (err.with_todo(todo) if about_checkpoint else err) from None
         agent.name = name or path.resolve().name
         return agent
-    raise TypeError(f"cannot use {type(spec).__name__} as a policy: give a baseline name, {MANUAL!r}, "
-                    "a run or agent folder, or an object with reset() and decide(obs)")
+    raise InvalidPolicyError(f"cannot use {shown(spec)} ({type(spec).__name__}) as a policy: give a baseline name, "
+                             f"{MANUAL!r}, a run or agent folder, or an object with reset() and decide(obs)")

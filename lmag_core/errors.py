@@ -71,3 +71,12 @@ class PolicyNotFoundError(LmagError, FileNotFoundError):
 
 class SeasonStateError(LmagError, RuntimeError):
     """A call the season's state does not allow: a step before reset, after the season ended, or after close."""
+
+
+class TrainingDivergedError(LmagError):
+    """A non-finite reward, TD target or loss during training; the message names the season, and the run's
+    latest checkpoint (written before it) still resumes."""
+
+
+class InvalidPolicyError(LmagError, TypeError):
+    """An object given as a policy that is neither a policy nor a name or folder of one."""

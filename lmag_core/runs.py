@@ -45,7 +45,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import LmagError
+from .errors import ConfigError, LmagError
 
 CONFIG_FILE = "config.json"
 RUN_FILE = "run.json"
@@ -70,6 +70,10 @@ class RunFileError(LmagError):
     def with_todo(self, todo: str) -> RunFileError:
         """The same error with another piece of advice."""
         return RunFileError(self.path, self.problem, todo)
+
+
+class NoCheckpointError(LmagError, FileNotFoundError):
+    """A run folder without the checkpoint asked for (no pointer yet: no season finished)."""
 
 
 class RunLockedError(LmagError):
@@ -386,8 +390,8 @@ def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict
     ``check_id``: the pointer must carry this run's id and checksums (unless the run predates run.json).
     """
     run_dir = Path(run_dir)
-    if which not in POINTERS:
-        raise ValueError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
+    if not isinstance(which, str) or which not in POINTERS:
+        raise ConfigError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
     path = run_dir / POINTERS[which]
     if not path.exists():
         return None
@@ -433,13 +437,14 @@ def _folder(run_dir: Path, entry: dict, pointer: Path) -> Path:
 
 def _resolve(run_dir: Path, which: str) -> tuple[str, list[dict]]:
     """The pointer that serves ``which`` (best falls back to latest) and its entries."""
-    if which not in POINTERS:
-        raise ValueError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
+    if not isinstance(which, str) or which not in POINTERS:
+        raise ConfigError(f"checkpoint must be one of {', '.join(POINTERS)}, not {which!r}")
     for name in ((which, "latest") if which == "best" else (which,)):
         entries = checkpoint_entries(run_dir, name)
         if entries:
             return name, entries
-    raise FileNotFoundError(f"{run_dir} has no {which} checkpoint (no {POINTERS[which]}); is it a training run?")
+    raise NoCheckpointError(f"{run_dir} has no {which} checkpoint (no {POINTERS[which]}); is it a training run that "
+                            "finished a season? (resume it with lmag train --resume, or give an agent folder)")
 
 
 def checkpoint_dir(run_dir: str | Path, which: str = "latest") -> Path:

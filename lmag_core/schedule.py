@@ -34,7 +34,7 @@ from .actions import IRRIGATION_LEVELS, N_LEVELS
 from .config import JSONConfig
 from .dssat.filex import Management
 from .dssat.sites import WEATHER_MODES, available_sites, get_site
-from .errors import ConfigError
+from .errors import ConfigError, PolicyNotFoundError
 from .policy import Decision
 from .rewards import as_weights
 from .simulator import SeasonSimulator, WeatherSetting
@@ -332,7 +332,7 @@ def load_schedule(spec: str | os.PathLike) -> Schedule:
     if path.is_dir():
         path = path / SCHEDULE_FILE
     if not path.is_file():
-        raise FileNotFoundError(f"schedule {os.fspath(spec)!r} not found: give a schedule's .json file, a folder "
+        raise PolicyNotFoundError(f"schedule {os.fspath(spec)!r} not found: give a schedule's .json file, a folder "
                                 f"holding {SCHEDULE_FILE}, or a name of {', '.join(shipped_schedules())}")
     return Schedule.from_json(path)
 
