@@ -33,8 +33,10 @@ import pandas as pd
 
 from . import runs, shipped
 from .actions import NOTHING
+from .arguments import integer, number, shown
 from .catalog import load_policy
 from .env import DSSATMaizeEnv
+from .errors import ConfigError, SeasonStateError
 from .policy import MANUAL, Decision
 from .rewards import PRESETS, RewardWeights, as_weights
 from .totals import SeasonTotals
@@ -80,12 +82,16 @@ class Season:
     terminated: bool = field(default=False, init=False)
 
     def __post_init__(self):
+        self.seed = integer("seed", self.seed, 0)  # checked before the environment runs DSSAT
         self.policy = load_policy(self.policy)
         self.weights = as_weights(self.weights)
         if self.env is None:
             self.env = DSSATMaizeEnv(site=self.site, weather=self.weather, action_format="dict")
+        elif not isinstance(self.env, DSSATMaizeEnv):
+            raise ConfigError(f"env={shown(self.env)} is not a DSSATMaizeEnv; leave it out to make one")
         elif self.env.action_format != "dict" or self.env.observation_format != "dict":
-            raise ValueError("a Season needs an environment with action_format='dict' and observation='dict'")
+            raise ConfigError("a Season needs an environment with action_format='dict' and observation='dict', "
+                              f"not {self.env.action_format!r} and {self.env.observation_format!r}")
         self._pending: Decision | None = None
         self.reset()
 
@@ -93,7 +99,7 @@ class Season:
     def reset(self, seed: int | None = None) -> DayRecord:
         """Start the season again (same seed unless given) and the policy with it."""
         if seed is not None:
-            self.seed = int(seed)
+            self.seed = integer("seed", seed, 0)
         obs, info = self.env.reset(seed=self.seed)
         self.policy.reset()
         self.history = []
@@ -120,7 +126,7 @@ class Season:
     def proposal(self) -> Decision:
         """The policy's decision for today (asked once per day, so stateful baselines stay in step)."""
         if self.terminated:
-            raise RuntimeError("the season is over; reset() to start again")
+            raise SeasonStateError("the season is over; reset() to start again")
         if self._pending is None:
             self._pending = self.policy.decide(self.obs)
         return self._pending
@@ -130,9 +136,9 @@ class Season:
         proposed = self.proposal()
         decision = proposed
         if override is not None:
-            n, w = (float(x) for x in override)
-            if not (np.isfinite(n) and np.isfinite(w)) or n < 0 or w < 0:
-                raise ValueError(f"override amounts must be finite and >= 0, got N={n}, W={w}")
+            if isinstance(override, str | bytes | dict) or not isinstance(override, Sequence) or len(override) != 2:
+                raise ConfigError(f"override={shown(override)} is not a pair (kg N/ha, mm); give e.g. (40, 6)")
+            n, w = number("override N (kg N/ha)", override[0], 0.0), number("override irrigation (mm)", override[1], 0.0)
             decision = Decision(n, w, MANUAL, proposed.q_values)
         self.history[-1].decision = decision
         obs, _, terminated, truncated, info = self.env.step(decision.env_action())
@@ -145,6 +151,10 @@ class Season:
     def run(self, days: int | None = None, override: Callable[[int], tuple[float, float] | None] | None = None
             ) -> DayRecord:
         """Step ``days`` days (None: to harvest) or until the season ends."""
+        if days is not None:
+            days = integer("days", days, 0)
+        if override is not None and not callable(override):
+            raise ConfigError(f"override={shown(override)} is not a function of the day; give one, or None")
         n = 0
         while not self.terminated and (days is None or n < days):
             self.step(override(self.day) if override else None)
@@ -169,7 +179,7 @@ class Season:
     def cumulative_reward(self, weights: Any = None, day: int | None = None) -> float:
         """Return up to ``day`` (default today) under ``weights`` (default the season's)."""
         w = self.weights if weights is None else as_weights(weights)
-        last = self.day if day is None else day
+        last = self.day if day is None else integer("day", day, 0, self.day)  # a day of the season so far
         return float(sum(r.reward(w) for r in self.history[1: last + 1]))
 
     def frame(self, weights: Any = None) -> pd.DataFrame:
@@ -195,6 +205,8 @@ class Season:
 
     def summary(self, extra_weights: Mapping[str, Any] | None = None) -> dict[str, float]:
         """N, irrigation, yield (NaN before harvest) and the return under every preset (and ``extra_weights``)."""
+        if extra_weights is not None and not isinstance(extra_weights, Mapping):
+            raise ConfigError(f"extra_weights={shown(extra_weights)} is not a dict of label: weights; give one")
         row = self.totals.row()
         out = {k: row[k] for k in ("n_kg_ha", "irrigation_mm", "yield_kg_ha")}
         out.update({k: float(v) for k, v in self.totals.returns.items()})
