@@ -14,7 +14,9 @@ from typing import Any
 import ipywidgets as W
 import pandas as pd
 
-from lmag_core import LmagError, available_baselines, available_sites
+from lmag_core import LmagError, available_baselines, available_sites, get_site
+from lmag_core.arguments import choice, integer, shown
+from lmag_core.errors import ConfigError
 from lmag_core.evaluation import LOWER_IS_BETTER, METRIC_LABELS, METRICS
 from lmag_core.rewards import PRESETS
 from lmag_core.season import score_policies
@@ -52,8 +54,18 @@ class PolicyComparison:
 
     def __init__(self, site: str = "florida", agents: Mapping[str, Any] | None = None,
                  policies: list[str] | None = None, episodes: int = 1, seed: int = 0, weather: str | None = None):
+        # Arguments are checked here, one line each: the widgets would raise a TraitError or clamp a number
+        if agents is not None and not isinstance(agents, Mapping):
+            raise ConfigError(f"agents={shown(agents)} is not a dict of label: policy; give one, or None")
         self.agents = dict(agents or {})
         options = [*self.agents, *available_baselines()]
+        choice("site", site, available_sites())
+        choice(f"weather (site {site})", weather, get_site(site).weather_modes, allow_none=True)
+        if policies is not None and (isinstance(policies, str) or not isinstance(policies, list | tuple)):
+            raise ConfigError(f"policies={shown(policies)} is not a list of policy labels; give e.g. ['null']")
+        for label in policies or ():
+            choice("policies[...]", label, options)
+        episodes, seed = integer("episodes", episodes, 1, 400), integer("seed", seed, 0, 2**31 - 1)
         chosen = policies or [p for p in options if p in ("florida-guideline", "null")] or options[:2]
         self.site = W.Dropdown(options=available_sites(), value=site, description="Site")
         self.weather = weather
@@ -97,8 +109,16 @@ class PolicyComparison:
         self.status.value = f"{len(table)} policies"
 
     def on_metric(self, metric: str) -> None:
+        choice("metric", metric, self.metric.options)
         if len(self.table):
             plots.update_comparison_bars(self.chart, self.table, metric)
+
+    def side_by_side(self, a: str, b: str, weights: Any = "RF1"):
+        """Two of the policies on this site's season (the first seed) by day: ``lab.two_seasons.compare_seasons``."""
+        from .two_seasons import compare_seasons
+
+        return compare_seasons(self.agents.get(a, a), self.agents.get(b, b), self.site.value, self.weather,
+                               self.seed.value, weights, labels=(a, b))
 
     def _ipython_display_(self):
         from IPython.display import display

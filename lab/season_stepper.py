@@ -26,7 +26,9 @@ import numpy as np
 
 from lmag_core import LmagError, available_sites, get_site, variable
 from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS
-from lmag_core.catalog import policy_names
+from lmag_core.arguments import choice, integer, shown
+from lmag_core.catalog import load_policy, policy_names
+from lmag_core.errors import ConfigError
 from lmag_core.policy import MANUAL, Decision
 from lmag_core.rewards import PRESET_DESCRIPTIONS, PRESETS
 from lmag_core.season import Season
@@ -56,9 +58,16 @@ class SeasonStepper:
 
     def __init__(self, site: str = "florida", weather: str | None = None, seed: int = 0,
                  policy: str | None = None, agents: Mapping[str, Any] | None = None, reward: str = "RF1"):
+        # Arguments are checked here, one line each, rather than by the widgets' traits (a TraitError) or
+        # their bounds (a seed of -1 would silently become 0)
+        if agents is not None and not isinstance(agents, Mapping):
+            raise ConfigError(f"agents={shown(agents)} is not a dict of label: policy; give one, or None")
         self.agents = dict(agents or {})
-        site_info = get_site(site)
+        site_info = get_site(choice("site", site, available_sites()))
+        choice(f"weather (site {site})", weather, site_info.weather_modes, allow_none=True)
+        seed = integer("seed", seed, 0, 2**31 - 1)
         policy = policy or (next(iter(self.agents)) if self.agents else site_info.baseline)
+        choice("policy", policy, [*self.agents, *policy_names()])
         self.site = W.Dropdown(options=available_sites(), value=site, description="Site")
         self.weather = W.Dropdown(options=list(site_info.weather_modes), value=weather or site_info.default_weather,
                                   description="Weather")
@@ -118,7 +127,9 @@ class SeasonStepper:
 
     def add_agent(self, label: str, agent: Any, select: bool = True) -> None:
         """Offer ``agent`` in the policy dropdown (and use it from today on when ``select``)."""
-        self.agents[label] = agent
+        if not isinstance(label, str) or not label.strip():
+            raise ConfigError(f"label={shown(label)} is not a name for the dropdown; give a non-empty string")
+        self.agents[label] = load_policy(agent, name=label)  # refused now, not when it is selected
         if label not in self.policy.options:
             self.policy.options = [label, *self.policy.options]
         if select:
@@ -163,7 +174,7 @@ class SeasonStepper:
 
     def on_view_day(self, day: int) -> None:
         """Show the panels of ``day`` (0..today)."""
-        self._show(int(day))
+        self._show(integer("day", day, 0, self.season.day))
 
     # -- internals ----------------------------------------------------------------------------
     def _policy_spec(self) -> Any:

@@ -36,7 +36,7 @@ from .actions import NOTHING
 from .arguments import integer, number, shown
 from .catalog import load_policy
 from .env import DSSATMaizeEnv
-from .errors import ConfigError, SeasonStateError
+from .errors import ConfigError, InvalidWeightsError, SeasonStateError
 from .policy import MANUAL, Decision
 from .rewards import PRESETS, RewardWeights, as_weights
 from .totals import SeasonTotals
@@ -211,7 +211,10 @@ class Season:
         out = {k: row[k] for k in ("n_kg_ha", "irrigation_mm", "yield_kg_ha")}
         out.update({k: float(v) for k, v in self.totals.returns.items()})
         for key, spec in (extra_weights or {}).items():
-            out[key] = self.cumulative_reward(spec)
+            try:
+                out[key] = self.cumulative_reward(spec)
+            except InvalidWeightsError as err:  # say which of the weights it was
+                raise InvalidWeightsError(f"extra_weights[{key!r}]: {err}") from None
         return out
 
     def close(self) -> None:

@@ -80,23 +80,31 @@ OPERATIONS = st.lists(st.one_of(
 ), min_size=1, max_size=6)
 
 
+def apply(season: Season, op: str, args: list):
+    """One handler call of the operations list."""
+    if op == "step":
+        return season.step(args[0])
+    if op == "run":
+        return season.run(args[0])
+    if op == "reward":
+        return season.cumulative_reward(args[0], args[1])
+    if op == "frame":
+        return season.frame(args[0])
+    if op == "summary":
+        return season.summary(args[0])
+    if op == "reset":
+        return season.reset(args[0])
+    return season.set_policy(args[0])
+
+
 @settings(max_examples=30)
 @given(operations=OPERATIONS)
 def test_season_handlers_in_any_order_work_or_refuse(season, operations):
     season.set_policy("florida-guideline")
     season.reset(seed=0)
     for op, *args in operations:
-        calls = {
-            "step": lambda: season.step(args[0]),
-            "run": lambda: season.run(args[0]),
-            "reward": lambda: season.cumulative_reward(args[0], args[1]),
-            "frame": lambda: season.frame(args[0]),
-            "summary": lambda: season.summary(args[0]),
-            "reset": lambda: season.reset(args[0]),
-            "policy": lambda: season.set_policy(args[0]),
-        }
         try:
-            result = calls[op]()
+            result = apply(season, op, args)
         except LmagError as err:
             check_refusal(err, *args, about=("season is over",))
             continue
