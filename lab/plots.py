@@ -146,15 +146,35 @@ def training_figure(widget: bool = True, height: int = 480) -> go.Figure:
     fig.add_trace(go.Scatter(x=[], y=[], mode="lines+markers", name="return"), row=1, col=1)
     fig.add_trace(go.Scatter(x=[], y=[], mode="lines", name="ε"), row=2, col=1)
     fig.add_trace(go.Scatter(x=[], y=[], mode="lines+markers", name="yield"), row=3, col=1)
+    # after the three panels' traces (update_training fills those by position): greedy evaluations
+    fig.add_trace(go.Scatter(x=[], y=[], mode="lines+markers", name="greedy return", marker_symbol="diamond",
+                             line=dict(color="#d62728", width=3)), row=1, col=1)
     fig.update_xaxes(title_text="episode", row=3, col=1)
     fig.update_layout(height=height, margin=dict(l=60, r=20, t=40, b=40), showlegend=False)
     return _figure(fig, widget)
 
 
+def update_greedy(fig: go.Figure, evaluations: pd.DataFrame, references: dict[str, float] | None = None) -> None:
+    """The greedy evaluations (evaluations.jsonl rows: episodes_done, return) and reference lines
+    (e.g. the site's baseline and best schedule) on a :func:`training_figure`'s return panel."""
+    with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
+        greedy = fig.data[3]
+        # an evaluation after n seasons sits on episode n - 1, the last season it learnt from
+        greedy.x = (evaluations["episodes_done"] - 1).to_numpy() if len(evaluations) else []
+        greedy.y = evaluations["return"].to_numpy() if len(evaluations) else []
+        if references is not None:  # the return panel is the first subplot: axes x and y
+            lines = list(zip(references.items(), ("dash", "dot", "dashdot"), strict=False))
+            fig.layout.shapes = [dict(type="line", xref="x domain", x0=0, x1=1, yref="y", y0=value, y1=value,
+                                      line=dict(dash=dash, color="#555")) for (_, value), dash in lines]
+            fig.layout.annotations = [*fig.layout.annotations[:3], *(  # after the three panel titles
+                dict(xref="x domain", x=1, yref="y", y=value, text=f"{name} {value:,.0f}", showarrow=False,
+                     xanchor="right", yanchor="bottom", font=dict(size=11)) for (name, value), _ in lines)]
+
+
 def update_training(fig: go.Figure, log: pd.DataFrame) -> None:
     """Fill the training panels from a table of episodes.jsonl rows (columns :data:`TRAINING_COLUMNS`)."""
     with fig.batch_update() if isinstance(fig, go.FigureWidget) else _null():
-        for trace, column in zip(fig.data, TRAINING_COLUMNS[1:], strict=True):
+        for trace, column in zip(fig.data[:3], TRAINING_COLUMNS[1:], strict=True):
             trace.x = log["episode"].to_numpy() if "episode" in log else []
             trace.y = log[column].to_numpy() if column in log else []
 

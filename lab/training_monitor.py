@@ -1,7 +1,9 @@
 """TrainingMonitor: the cumulative reward per episode (the paper's Figure 2), ε and yield, live from a run's log.
 
-The monitor reads a run's ``episodes.jsonl`` with ``lmag_core.runs.read_log`` (complete lines only, so a line
-being written is skipped) and redraws whenever it grows. Start runs training in a background thread, so the
+The monitor reads a run's ``episodes.jsonl`` and ``evaluations.jsonl`` (its greedy returns) with
+``lmag_core.runs.read_log`` (complete lines only, so a line being written is skipped) and redraws whenever they
+grow; ``references`` (e.g. ``lmag_core.best_schedule.training_references``: the site's baseline and best
+schedule) are drawn as lines on the return panel, so a class sees the greedy curve cross them. Start runs training in a background thread, so the
 kernel stays free; Stop asks the run to stop; Open shows the log of an existing run.
 
 Training itself is a callable ``trainer(run_dir, should_stop) -> Any`` (see :func:`lmag_trainer`, which runs
@@ -34,6 +36,22 @@ def _log_frame(path: str | Path | None) -> pd.DataFrame:
     """The rows of a run's episode log as a table; the plotted columns are there even while it is empty."""
     frame = pd.json_normalize(runs.read_log(path)) if path is not None else pd.DataFrame()
     for column in plots.TRAINING_COLUMNS:
+        if column not in frame:
+            frame[column] = pd.Series(dtype=float)
+    return frame
+
+
+def _eval_file(path: str | Path) -> Path:
+    """The evaluations.jsonl of a run given as its folder or its episodes.jsonl."""
+    path = Path(path)
+    return runs.log_path(path.parent if path.suffix == ".jsonl" else path, runs.EVAL_LOG)
+
+
+def _eval_frame(path: str | Path | None) -> pd.DataFrame:
+    """A run's greedy evaluations (evaluations.jsonl), with ``episodes_done`` and ``return`` even when empty."""
+    rows = runs.read_log(_eval_file(path)) if path is not None else []
+    frame = pd.DataFrame([r for r in rows if isinstance(r.get("return"), int | float)])
+    for column in ("episodes_done", "elapsed_s", "return"):
         if column not in frame:
             frame[column] = pd.Series(dtype=float)
     return frame
@@ -89,11 +107,14 @@ class TrainingMonitor:
     Start runs (None: Start is disabled and the monitor only reads logs). ``poll_s``: seconds between redraws.
     """
 
-    def __init__(self, run: str | Path | None = None, trainer: Trainer | None = None, poll_s: float = 1.0):
+    def __init__(self, run: str | Path | None = None, trainer: Trainer | None = None, poll_s: float = 1.0,
+                 references: dict[str, float] | None = None):
         self.trainer = trainer
         self.poll_s = float(poll_s)
+        self.references = dict(references or {})
         self.log_path: Path | None = Path(run) if run else None
         self.log = _log_frame(self.log_path)
+        self.evaluations = _eval_frame(self.log_path)
         self.result: Any = None
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -113,6 +134,7 @@ class TrainingMonitor:
         self.figure = plots.training_figure()
         self.widget = W.VBox([W.HBox([self.path_text, self.open_button, self.start_button, self.stop_button]),
                               self.status, self.figure])
+        plots.update_greedy(self.figure, self.evaluations, self.references)
         self.refresh()
 
     # -- state --------------------------------------------------------------------------------
@@ -123,6 +145,11 @@ class TrainingMonitor:
     @property
     def episodes(self) -> int:
         return len(self.log)
+
+    def first_above(self, value: float) -> dict | None:
+        """The first greedy evaluation whose return exceeds ``value`` (episodes_done, elapsed_s, ...), or None."""
+        above = self.evaluations[self.evaluations["return"] > value]
+        return above.iloc[0].to_dict() if len(above) else None
 
     # -- handlers -----------------------------------------------------------------------------
     def on_open(self, path: str | Path | None = None) -> pd.DataFrame:
@@ -167,9 +194,7 @@ class TrainingMonitor:
 
     def refresh(self) -> pd.DataFrame:
         """Re-read the log and redraw."""
-        if self.log_path is not None:
-            self.log = _log_frame(self.log_path)
-        plots.update_training(self.figure, self.log)
+        self._read()
         if not self.running:
             self._show_status()
         return self.log
@@ -185,18 +210,25 @@ class TrainingMonitor:
         seen = -1
         while True:
             alive = self.running
-            log_file = runs.log_path(self.log_path)
-            size = log_file.stat().st_size if log_file.is_file() else 0
+            files = (runs.log_path(self.log_path), _eval_file(self.log_path))
+            size = tuple(f.stat().st_size if f.is_file() else 0 for f in files)
             if size != seen:
                 seen = size
-                self.log = _log_frame(self.log_path)
-                plots.update_training(self.figure, self.log)
-                self.status.value = f"Training… {len(self.log)} episodes logged"
+                self._read()
+                greedy = (f"; greedy return {float(self.evaluations['return'].iloc[-1]):,.1f}"
+                          if len(self.evaluations) else "")
+                self.status.value = f"Training… {len(self.log)} episodes logged{greedy}"
             if not alive:
                 break
             time.sleep(self.poll_s)
         self.start_button.disabled, self.stop_button.disabled = self.trainer is None, True
         self._show_status()
+
+    def _read(self) -> None:
+        if self.log_path is not None:
+            self.log, self.evaluations = _log_frame(self.log_path), _eval_frame(self.log_path)
+        plots.update_training(self.figure, self.log)
+        plots.update_greedy(self.figure, self.evaluations)
 
     def _show_status(self) -> None:
         if self.error is not None:

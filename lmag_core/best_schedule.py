@@ -133,3 +133,35 @@ def find_best_schedule(site: str = "florida-1982", reward="RF1", weather: str | 
         with _CACHE_LOCK:
             _CACHE[key] = result
     return result
+
+
+def training_references(site: str, reward="RF1", weather: str | None = None, eval_seed: int = 10_000,
+                        eval_episodes: int = 1, time_budget_s: float = 10.0) -> dict[str, float]:
+    """The returns a training run's greedy curve is read against, on its evaluation seasons (``eval_seed``).
+
+    ``"<baseline> (baseline)"``: the site's own rule; ``"best schedule"``, on fixed weather only (one season, so
+    one schedule is the best any policy can do): the shipped schedule for a preset, else one searched live for
+    ``time_budget_s``. On generated or historical weather each season differs and no one schedule is a bound.
+    """
+    from .evaluation import evaluate
+
+    spec = get_site(site)
+    weather = weather or spec.default_weather
+    baseline = evaluate(spec.baseline, site=spec.name, weather=weather, episodes=eval_episodes, seed=eval_seed,
+                        reward=reward).summary.loc["mean", "return"]
+    out = {f"{spec.baseline} (baseline)": float(baseline)}
+    if weather == "fixed":
+        label = _preset_name(reward)
+        name = f"schedule:{spec.name}/{label}"
+        if label and name in shipped_schedules():
+            out["best schedule"] = float(load_schedule(name).outcome.season_return)
+        else:
+            out["best schedule"] = find_best_schedule(spec.name, reward, weather, time_budget_s).season_return
+    return out
+
+
+def _preset_name(reward) -> str | None:
+    from .rewards import PRESETS
+
+    weights = as_weights(reward)
+    return next((name for name, preset in PRESETS.items() if preset == weights), None)
