@@ -65,6 +65,18 @@ def _train_command(config: Any, run_dir: str | Path, config_file: str | Path) ->
     return [*lmag, "--config", str(config.to_json(config_file)), "--out", str(run_dir), "--no-progress"]
 
 
+def _end_with_parent() -> None:
+    """In the training child (Linux): SIGTERM when the thread that started it ends, e.g. with its kernel, so a
+    run left training in the background does not outlive the notebook (its checkpoints stay resumable)."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
     """A trainer running ``lmag train`` on ``config`` (a DQNConfig; ``overrides`` replace fields).
 
@@ -84,7 +96,8 @@ def lmag_trainer(config: Any = None, **overrides: Any) -> Trainer:
             command = _train_command(config, run_dir, Path(tmp) / "config.json")
             # stderr to a file, not a pipe: a pipe nobody reads until the end can fill up and block the child.
             with (Path(tmp) / "stderr.txt").open("w+") as stderr:
-                proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+                proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr, text=True,
+                                        preexec_fn=_end_with_parent if sys.platform == "linux" else None)
                 while proc.poll() is None:
                     if should_stop():
                         proc.terminate()

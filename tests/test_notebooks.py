@@ -16,7 +16,7 @@ SMALL = {
     "00_quickstart": {"sentence_days": [0, 30]},
     "01_reward_weights": {"policies": ["florida-guideline", "null"], "best_schedule_s": 5.0},
     "02_step_through_a_season": {"steps": 3},
-    "03_train_an_agent": {"episodes": 1},
+    "03_train_an_agent": {"episodes": 6, "lm_episodes": 1, "wait_for_lm": True, "must_cross": False},
     "04_paper_results": {},
 }
 
