@@ -42,10 +42,11 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
     if isinstance(spec, str) and not spec.strip():  # Path("") would be the current folder
         raise PolicyNotFoundError(f"policy {spec!r} is empty: give a baseline name ({', '.join(BASELINES)}), "
                                   f"{MANUAL!r}, a shipped policy's name, or an agent or run folder")
-    if isinstance(spec, str) and spec == MANUAL:
-        return ManualPolicy()
-    if isinstance(spec, str) and spec in BASELINES:
-        return make_baseline(spec)
+    if isinstance(spec, str) and (spec == MANUAL or spec in BASELINES):
+        policy = ManualPolicy() if spec == MANUAL else make_baseline(spec)
+        if name:  # the label asked for, as for every other kind of policy
+            policy.name = name
+        return policy
     from .schedule import is_schedule_spec, load_schedule_policy
 
     if is_schedule_spec(spec):

@@ -40,7 +40,8 @@ METRIC_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "
 CLUSTER_NOTE = ("On a cluster (ray start --head on one machine, ray start --address=HEAD:6379 on the others, "
                 "then --address HEAD:6379 here), every node needs this checkout installed at the same path, "
                 "the DSSAT data (LMAG_DSSAT_DATA) and the run folders (--runs-dir) on storage every node sees at "
-                "the same path.")
+                "the same path. Ray (2.61 and later) asks for a token: `ray get-auth-token --generate` on the head, "
+                "the same ~/.ray/auth_token (or RAY_AUTH_TOKEN) on every node and here.")
 
 
 class RayClusterError(LmagError):
@@ -58,9 +59,19 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
     """Run every cell of ``grid`` (or of ``cells``, by id) that is not done; returns each one's outcome
     (``state``, ``error``).
 
-    Writes the grid's table to ``results_dir`` when every cell of the grid is done (None: no table).
+    Writes the grid's table to ``results_dir`` when every cell of the grid is done (None: no table). The grid's
+    folder is locked for the whole run (:func:`lmag_core.runs.lock`): a second run of the grid while this one runs
+    is refused with a RunLockedError naming this one's process and command.
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
+    folder = runs_dir / grid.name
+    folder.mkdir(parents=True, exist_ok=True)
+    with runs.lock(folder):
+        return _run_grid(grid, runs_dir, address, cpus, results_dir, cells, echo)
+
+
+def _run_grid(grid: Grid, runs_dir: Path, address: str | None, cpus: int | None, results_dir: str | Path | None,
+              cells: Sequence[str] | None, echo) -> dict[str, dict]:
     chosen = grid.cells if cells is None else _chosen_cells(grid, cells)
     kept = kept_cells(grid, runs_dir, recorded_rows(grid, results_dir)) if results_dir is not None else {}
 
