@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 
+import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from properties import any_float, anything, check_refusal, json_anything, outcome
@@ -160,3 +161,35 @@ def test_a_refused_config_value_names_the_field():
         check_refusal(err, "gamma")
     else:
         raise AssertionError("gamma=nan was accepted")
+
+
+# -- the training guard: weights whose returns cannot be learnt finite are refused at config time --------------
+@settings(max_examples=100)
+@given(weights=st.one_of(st.lists(any_float, min_size=3, max_size=4).map(lambda ws: ",".join(map(repr, ws))),
+                         st.sampled_from(list(PRESETS))),
+       scale=st.one_of(any_float, st.floats(1e-6, 1e20)))
+def test_training_weights_and_scale_give_finite_learnable_returns_or_are_refused(weights, scale):
+    from lmag_core.rewards import TRAINABLE_RETURN, as_weights
+
+    config = outcome(lambda: DQNConfig(agent="mlp", site="florida", reward=weights, reward_scale=scale), weights, scale,
+                     about=("reward", "reward_scale"))
+    if config is not None:
+        w = as_weights(config.reward)
+        # the largest season any reward term allows, scaled, and its square (the TD loss) stay finite in float32
+        worst = w.reward(1e5, 0, 0, 0) * config.reward_scale
+        assert math.isfinite(worst) and worst <= TRAINABLE_RETURN and float(np.float32(worst) ** 2) < float("inf")
+
+
+def test_lmag_train_refuses_unlearnable_weights_before_writing_anything(tmp_path, capsys):
+    from lmag_core.cli import main
+
+    out = tmp_path / "run"
+    for flags in (["--weights", "0.2,1,nan"], ["--reward", "RF1", "--set", "reward_scale=1e12"]):
+        try:
+            code = main(["train", "--agent", "mlp", "--site", "florida", *flags, "--out", str(out)])
+        except SystemExit as exit:  # argparse's usage error
+            code = exit.code
+        assert code == 2
+        message = capsys.readouterr().err.strip()
+        assert message.count("\n") == 0 and ("w3=nan" in message or "reward_scale=1000000000000.0" in message), message
+        assert not out.exists()
