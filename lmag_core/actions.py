@@ -13,6 +13,9 @@ N_STEP_KG_HA = 40.0
 IRRIGATION_STEP_MM = 6.0
 N_LEVELS = (0.0, 40.0, 80.0, 120.0, 160.0)
 IRRIGATION_LEVELS = (0.0, 6.0, 12.0, 18.0, 24.0)
+# The most a dict action applies in a day (kg N/ha, mm): the bound of its action space. Beyond it DSSAT refuses
+# the irrigation (error 5010 at 1000 mm) and FileX's 5-character fields cannot hold the amount.
+MAX_AMOUNT = 200.0
 
 
 def decode(action) -> tuple[float, float]:
@@ -50,6 +53,7 @@ def decode_amounts(action) -> tuple[float, float]:
         w = float(np.asarray(action["amir"]).reshape(-1)[0])
     except (KeyError, TypeError, IndexError, ValueError):
         raise InvalidActionError(f"action {action!r} must be a dict {{'anfer': kg N/ha, 'amir': mm}}") from None
-    if not (np.isfinite(n) and np.isfinite(w)) or n < 0 or w < 0:
-        raise InvalidActionError(f"action amounts must be finite and >= 0, got anfer={n}, amir={w}")
+    if not (np.isfinite(n) and np.isfinite(w)) or n < 0 or w < 0 or n > MAX_AMOUNT or w > MAX_AMOUNT:
+        raise InvalidActionError(f"action amounts must be finite and in 0..{MAX_AMOUNT:g} (the dict action space), "
+                                 f"got anfer={n}, amir={w}")
     return n, w

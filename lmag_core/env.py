@@ -182,8 +182,8 @@ class DSSATMaizeEnv(gym.Env):
         else:
             self.action_space = spaces.Dict(
                 {
-                    "anfer": spaces.Box(0.0, 200.0, shape=(1,), dtype=np.float32),
-                    "amir": spaces.Box(0.0, 200.0, shape=(1,), dtype=np.float32),
+                    "anfer": spaces.Box(0.0, act.MAX_AMOUNT, shape=(1,), dtype=np.float32),
+                    "amir": spaces.Box(0.0, act.MAX_AMOUNT, shape=(1,), dtype=np.float32),
                 }
             )
         self._baseline = None  # sets the input the agent does not control (modes other than "all")

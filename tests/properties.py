@@ -31,11 +31,20 @@ json_anything = st.one_of(json_scalars, st.lists(json_scalars, max_size=4),
 any_float = st.floats(allow_nan=True, allow_infinity=True)
 
 
+def flatten(values, depth: int = 3) -> list:
+    """``values`` and, ``depth`` levels down, the items of the lists, tuples and dicts (keys too) among them."""
+    out = list(values)
+    for value in values:
+        inner = [*value] if isinstance(value, list | tuple) else [*value.keys(), *value.values()] \
+            if isinstance(value, dict) else []
+        if inner and depth:
+            out += flatten(inner, depth - 1)
+    return out
+
+
 def named(message: str, values: tuple) -> bool:
     """Whether ``message`` names one of ``values`` or of their items (as repr, str, or the shortened repr)."""
-    items = [v for value in values if isinstance(value, list | tuple) for v in value]
-    items += [v for value in values if isinstance(value, dict) for kv in value.items() for v in kv]
-    for value in (*values, *items):
+    for value in flatten(values):
         forms = {repr(value), shown(value)[:70], str(value)}
         if isinstance(value, float) and math.isfinite(value):
             forms.add(f"{value:g}")

@@ -126,3 +126,26 @@ def test_lifecycle_in_any_order_works_or_says_what_to_call(quiet, operations):
         check_refusal(err, args[0])
     finally:
         env.close()
+
+
+amounts = st.one_of(st.floats(0, 200), any_float, st.integers(-10, 10**6), anything)
+dict_actions = st.one_of(st.fixed_dictionaries({"anfer": st.one_of(amounts, st.lists(amounts, max_size=2)),
+                                                "amir": st.one_of(amounts, st.lists(amounts, max_size=2))}), anything)
+
+
+@settings(max_examples=40)
+@given(actions=st.lists(dict_actions, min_size=1, max_size=4))
+def test_dict_actions_of_any_amounts_are_applied_or_refused(quiet, actions):
+    env = gym.make(ENV_ID, action_format="dict", n_cap_kg_ha=1e9, irrigation_cap_mm=1e9)  # no cap hides an amount
+    try:
+        env.reset(seed=0)
+        for action in actions:
+            try:
+                obs, reward, terminated, _, info = env.step(action)
+            except lmag_core.InvalidActionError as err:
+                check_refusal(err, action)
+                continue
+            assert_finite((obs, reward, info))
+            assert 0 <= info["n_kg_ha"] <= 200 and 0 <= info["irrigation_mm"] <= 200  # what DSSAT was given
+    finally:
+        env.close()
