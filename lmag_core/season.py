@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from . import runs, shipped
-from .actions import NOTHING
+from .actions import MAX_AMOUNT, NOTHING
 from .arguments import integer, number, shown
 from .catalog import load_policy
 from .env import DSSATMaizeEnv
@@ -138,7 +138,8 @@ class Season:
         if override is not None:
             if isinstance(override, str | bytes | dict) or not isinstance(override, Sequence) or len(override) != 2:
                 raise ConfigError(f"override={shown(override)} is not a pair (kg N/ha, mm); give e.g. (40, 6)")
-            n, w = number("override N (kg N/ha)", override[0], 0.0), number("override irrigation (mm)", override[1], 0.0)
+            n = number("override N (kg N/ha)", override[0], 0.0, MAX_AMOUNT)  # the env's dict action space
+            w = number("override irrigation (mm)", override[1], 0.0, MAX_AMOUNT)
             decision = Decision(n, w, MANUAL, proposed.q_values)
         self.history[-1].decision = decision
         obs, _, terminated, truncated, info = self.env.step(decision.env_action())
