@@ -99,7 +99,9 @@ class BestScheduleAction:
         self.cancel_button.on_click(lambda _: self.on_cancel())
         self.widget = W.VBox([W.HBox([self.run_button, self.cancel_button, self.progress]), self.status,
                               self.timeline, self.table_html])
-        self.widget.add_class("lmag-best-schedule")
+        self.widget.add_class("lmag-best-schedule")  # names for the browser test (tests/browser/)
+        self.run_button.add_class("lmag-best-schedule-run")
+        self.status.add_class("lmag-best-schedule-status")
 
     # -- handlers -----------------------------------------------------------------------------
     def on_run(self) -> threading.Thread | None:

@@ -102,6 +102,7 @@ def find_best_schedule(site: str = "florida-1982", reward="RF1", weather: str | 
     if progress is not None and not callable(progress):
         raise ConfigError(f"progress={progress!r} must be a function (evaluations, best_return) -> bool, or None")
     key = cache_key(site, weather, reward)
+    reward = _preset_name(reward) or reward  # a preset's weights, however given, are recorded by its name
     before = cached_result(site, reward, weather) if use_cache else None
     if before is not None and not before.cancelled:
         if progress is not None:

@@ -47,6 +47,8 @@ def test_a_repeated_question_answers_from_the_cache_and_a_cancelled_one_continue
     third = find_best_schedule("florida-1982", "0.2, 1, 0.5, 2", time_budget_s=60)  # the same weights
     assert third.cached and time.perf_counter() - started < 0.5
     assert third.schedule == second.schedule
+    preset = find_best_schedule("florida-1982", "0.2,1,1,5", time_budget_s=0.5)  # RF5's weights
+    assert preset.schedule.reward == "RF5"
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Browser test of the SeasonStepper: serve JupyterLab on 127.0.0.1, open 02_step_through_a_season.ipynb in
 # headless Chromium (Debian's /usr/bin/chromium, driven by playwright-core), run all cells, click Step and
-# check the new day and the Q heatmap; a screenshot goes to build/browser/stepper.png.
+# check the new day and the Q heatmap; a screenshot goes to build/browser/stepper.png. Then notebook 01: run
+# all, click "Best schedule for these weights" and wait for its timeline (build/browser/best_schedule.png).
 # Starts and stops its own server, is bounded in time, exits non-zero on failure.
 # Needs: apt-get install chromium; (cd tests/browser && npm install) — PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD is set.
 set -euo pipefail
@@ -24,6 +25,15 @@ fi
 # A scratch copy of the notebook, so the checkout's notebook never gets outputs saved into it.
 WORK="$(mktemp -d -t lmag-browser-XXXXXX)"
 cp "$ROOT/notebooks/02_step_through_a_season.ipynb" "$WORK/"
+# Notebook 01 with small settings appended to its parameters cell (as papermill would): the baselines only and
+# a 10 s search, so the best-schedule click answers in seconds.
+"$VENV/bin/python" - "$ROOT/notebooks/01_reward_weights.ipynb" "$WORK/01_reward_weights.ipynb" <<'PY'
+import sys, nbformat
+nb = nbformat.read(sys.argv[1], as_version=4)
+params = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+params.source += '\ntrained = False\npolicies = ["florida-guideline", "null"]\nbest_schedule_s = 10.0'
+nbformat.write(nb, sys.argv[2])
+PY
 mkdir -p "$WORK/settings/@jupyterlab/apputils-extension" "$WORK/settings/@jupyterlab/notebook-extension" \
   "$WORK/workspaces" "$WORK/runtime" "$WORK/config"
 echo '{"fetchNews": "false"}' >"$WORK/settings/@jupyterlab/apputils-extension/notification.jupyterlab-settings"
@@ -67,6 +77,10 @@ echo "[browser] JupyterLab up on port $PORT after $(( $(date +%s) - start )) s"
 
 status=0
 timeout "$TIMEOUT_S" node "$HERE/stepper.test.js" "http://127.0.0.1:$PORT" "$SCREENSHOT" "$TOKEN" || status=$?
+if [[ $status -eq 0 ]]; then  # the best-schedule action of notebook 01: click, wait for the timeline
+  timeout "$TIMEOUT_S" node "$HERE/best_schedule.test.js" "http://127.0.0.1:$PORT" \
+    "$(dirname "$SCREENSHOT")/best_schedule.png" "$TOKEN" || status=$?
+fi
 if [[ $status -ne 0 ]]; then
   echo "[browser] FAILED (status $status); server log tail:" >&2
   tail -n 30 "$SERVER_LOG" >&2
