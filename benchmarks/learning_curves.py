@@ -2,7 +2,8 @@
 
 For each cell of ``CELLS`` (agent × site × seed) this trains with ``DQNConfig.for_agent(agent, "lab")`` on two
 environment workers, evaluates greedily on the site's fixed weather every ``eval_every`` seasons, and stops a
-run when its greedy return reaches 90 % of the best-schedule reference or when its time budget is spent.
+run when its greedy return reaches 90 % of the best-schedule reference or when its budget of seasons is spent
+(minutes are recorded beside seasons; ``--max-minutes`` caps a run's time as well).
 Run folders live under ``runs/learning_curves/`` and an unfinished run is resumed, so the benchmark can be
 spread over several sittings; each finished run leaves ``done.json`` there (a run that stopped at a smaller
 budget is resumed when a larger one is asked for). A cell with no run folder here (``runs/`` is not committed)
@@ -16,13 +17,14 @@ per agent and site, the median minutes and seasons to beat the baseline and to r
     python benchmarks/learning_curves.py                       # every cell, default budgets
     python benchmarks/learning_curves.py --only mlp --sites florida-1982 --budget-scale 0.5
     python benchmarks/learning_curves.py --only lm --seeds 1    # one lane of two on a 2-core machine
+    python benchmarks/learning_curves.py --fresh                # measure every cell again with this code
     python benchmarks/learning_curves.py --rows-from lm_omit02 florida-1982__RF1__omit02__seed0 \
         --keep-replaced learning_curves_lm_omit01    # a grid cell's curve as the benchmark's rows
 
 ``--rows-from GRID CELL`` takes a grid cell that ran what the benchmark runs (its config equal to the
 benchmark's but for the grid's ``extra`` labels, within the benchmark's budget) as that agent, site and seed's
 rows: its greedy curve from ``results/experiments/GRID_curves.csv``, cut where the benchmark would have stopped
-it (the first evaluation at 90 % of the reference, or the budget). The rows it replaces go to
+it (the first evaluation at 90 % of the reference, or the season budget). The rows it replaces go to
 ``results/recipe_search/KEEP/curves.csv``; then the summary and figure are written as with ``--no-train``.
 """
 
@@ -57,8 +59,8 @@ FRACTION = 0.9  # a run stops at this share of the best-schedule return
 # Best open-loop schedules found by a black-box search (~6,000 whole-season evaluations on the 25-action
 # grid, fixed weather, RF1): the reference the targets are stated against (issue "Agents that learn").
 BEST_SCHEDULE = {"florida-1982": 1571.5, "zaragoza-1995": 1208.6}
-# agent -> (seeds per site, time budget in minutes); the LM agent reads compact text with frozen MiniLM.
-AGENTS = {"mlp": ({"florida-1982": 3, "zaragoza-1995": 1}, 20.0), "lm": ({"florida-1982": 2, "zaragoza-1995": 1}, 60.0)}
+# agent -> (seeds per site, budget in training seasons); the LM agent reads compact text with frozen MiniLM.
+AGENTS = {"mlp": ({"florida-1982": 3, "zaragoza-1995": 1}, 500), "lm": ({"florida-1982": 3, "zaragoza-1995": 1}, 650)}
 
 
 def baseline_return(site: str) -> float:
@@ -68,28 +70,32 @@ def baseline_return(site: str) -> float:
 
 def benchmark_config(agent: str, site: str, seed: int) -> DQNConfig:
     """What the benchmark trains for one cell: the lab recipe on two environment workers, one torch thread."""
-    return DQNConfig.for_agent(agent, "lab", site=site, reward=REWARD, seed=seed, n_envs=2, episodes=100_000,
+    return DQNConfig.for_agent(agent, "lab", site=site, reward=REWARD, seed=seed, n_envs=2, episodes=AGENTS[agent][1],
                                checkpoint_every=10, torch_threads=1)
 
 
-def run_cell(agent: str, site: str, seed: int, budget_min: float, target: float) -> Path:
-    """Train (or resume) one cell until it reaches ``target`` or spends ``budget_min``; returns its run folder."""
+def run_cell(agent: str, site: str, seed: int, budget: int, target: float, max_minutes: float | None = None) -> Path:
+    """Train (or resume) one cell until it reaches ``target`` or has played ``budget`` seasons (or, with
+    ``max_minutes``, spent that much time); returns its run folder."""
     run_dir = RUNS / f"{site}__{agent}__{seed}"
     done = json.loads((run_dir / "done.json").read_text()) if (run_dir / "done.json").is_file() else None
-    if done and (done["stopped"] == "target" or done["budget_min"] >= budget_min):
+    if done and (done["stopped"] == "target" or done.get("budget_seasons", 0) >= budget):
         return run_dir  # finished: at the target, or at a budget at least this large
-    reason = {"stopped": "budget", "budget_min": budget_min}
+    reason = {"stopped": "budget", "budget_seasons": budget}
 
     def stop(event: str, row: dict) -> bool:
         if event == "evaluation" and row["return"] >= target:
             reason["stopped"] = "target"
             return True
-        return row["elapsed_s"] >= 60 * budget_min
+        if max_minutes is not None and row["elapsed_s"] >= 60 * max_minutes:
+            reason["stopped"] = "minutes"
+            return True
+        return False
 
     if runs.is_run_folder(run_dir):
-        train(resume=run_dir, progress=False, callback=stop)
+        train(resume=run_dir, episodes=budget, progress=False, callback=stop)
     else:
-        train(benchmark_config(agent, site, seed), run_dir, progress=False, callback=stop)
+        train(benchmark_config(agent, site, seed).replace(episodes=budget), run_dir, progress=False, callback=stop)
     runs.write_atomic(run_dir / "done.json", json.dumps(reason) + "\n")
     return run_dir
 
@@ -105,7 +111,7 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
     if seed not in range(seeds.get(site, 0)):
         raise SystemExit(f"cell {cell_id} is {agent} on {site} seed {seed}, which is not a benchmark cell")
     wanted, got = benchmark_config(agent, site, seed).to_dict(), cell.config.to_dict()
-    differ = sorted(k for k in wanted if k != "extra" and got.get(k) != wanted[k])
+    differ = sorted(k for k in wanted if k not in ("extra", "episodes") and got.get(k) != wanted[k])
     if differ:
         raise SystemExit(f"cell {cell_id} does not train what the benchmark trains ({', '.join(differ)} differ): "
                          "its curve cannot stand for the benchmark's")
@@ -120,10 +126,10 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
     reached = curve.index[curve["return"] >= target]
     if len(reached):  # the benchmark stops a run at its first evaluation at the target
         curve = curve.loc[: reached[0]]
-    elif cell.minutes < budget:
-        raise SystemExit(f"cell {cell_id} ran {cell.minutes:g} min without reaching {target:.1f}; the benchmark's "
-                         f"budget is {budget:g} min")
-    curve = curve[curve["minutes"] <= budget]
+    elif cell.config.episodes < budget:
+        raise SystemExit(f"cell {cell_id} ran {cell.config.episodes} seasons without reaching {target:.1f}; the "
+                         f"benchmark's budget is {budget} seasons")
+    curve = curve[curve["seasons"] <= budget]
     results = pd.read_csv(EXPERIMENTS / f"{grid.name}.csv")  # read before anything is written
     commit = str(results.loc[results["cell"] == cell_id, "commit"].iloc[0])
     recorded = pd.read_csv(RESULTS / "curves.csv")
@@ -167,8 +173,11 @@ def main() -> None:
     p.add_argument("--only", choices=list(AGENTS), help="one agent only")
     p.add_argument("--sites", nargs="+", default=list(BEST_SCHEDULE), choices=list(BEST_SCHEDULE))
     p.add_argument("--seeds", nargs="+", type=int, help="these seeds only (two sittings can share the machine)")
-    p.add_argument("--budget-scale", type=float, default=1.0, help="multiply every time budget (default 1)")
+    p.add_argument("--budget-scale", type=float, default=1.0, help="multiply every season budget (default 1)")
+    p.add_argument("--max-minutes", type=float, help="also stop a run after this many training minutes")
     p.add_argument("--no-train", action="store_true", help="only summarise the runs there are")
+    p.add_argument("--fresh", action="store_true", help="train the chosen cells even where curves.csv has their rows "
+                   "(the new rows replace them)")
     p.add_argument("--rows-from", nargs=2, metavar=("GRID", "CELL"),
                    help="take a grid cell's curve as its agent, site and seed's rows, then summarise (no training)")
     p.add_argument("--keep-replaced", metavar="NAME", help="with --rows-from: keep the replaced rows in "
@@ -205,10 +214,10 @@ def main() -> None:
                 run_dir = RUNS / f"{site}__{agent}__{seed}"
                 committed = recorded[(recorded["agent"] == agent) & (recorded["site"] == site)
                                      & (recorded["seed"] == seed)]
-                if runs.is_run_folder(run_dir) or committed.empty:
+                if runs.is_run_folder(run_dir) or committed.empty or (chosen and args.fresh):
                     if chosen and not args.no_train:
                         start = time.time()
-                        run_cell(agent, site, seed, budget * args.budget_scale, target)
+                        run_cell(agent, site, seed, round(budget * args.budget_scale), target, args.max_minutes)
                         print(f"{site} {agent} seed {seed}: {time.time() - start:.0f} s this sitting", flush=True)
                     curve = run_curve(run_dir) if runs.is_run_folder(run_dir) else None
                     if curve is None or curve.empty or (curve["curve"] != "greedy").any():

@@ -60,7 +60,8 @@ from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer, SeasonReturns
-from lmag_core.errors import ConfigError, LmagError
+from lmag_core.errors import ConfigError, LmagError, TrainingDivergedError
+from lmag_core.evaluator import PENDING_FILE, BackgroundEvaluator, load_pending, save_pending
 from lmag_core.rewards import PRESETS
 from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
 from lmag_core.totals import SeasonTotals, info_at
@@ -139,10 +140,11 @@ class TrainState:
 
 def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = None,
                     replay: ReplayBuffer | None = None, rng: np.random.Generator | None = None,
-                    state: TrainState | None = None) -> Path:
+                    state: TrainState | None = None, pending: dict | None = None) -> Path:
     """Write a checkpoint folder atomically and point ``name`` ('latest' or 'best') at it, with checksums.
 
-    'latest' keeps the checkpoint before it as the pointer's ``previous`` (what a resume falls back to).
+    'latest' keeps the checkpoint before it as the pointer's ``previous`` (what a resume falls back to), and
+    the snapshots of the evaluations still in flight (``pending``), which a resume sends out again.
     """
     from safetensors.torch import save_file
 
@@ -161,6 +163,7 @@ def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = No
             (tmp / "state.json").write_text(json.dumps(
                 {"counters": counters, "replay": replay.counters(), "exploration_rng": rng.bit_generator.state},
                 indent=2))
+            save_pending(tmp, pending or {})
     return checkpoint_dir(run_dir, name)
 
 
@@ -223,6 +226,7 @@ def restore(run_dir: Path, learner: Learner) -> tuple[TrainState, dict | None, s
         try:
             folder = runs.verify_checkpoint(run_dir, "latest", entry)
             state = load_checkpoint(folder, learner.dqn, learner.replay, learner.rng)
+            learner.pending_evaluations = _part(folder / PENDING_FILE, lambda p: load_pending(p.parent))
         except runs.RunFileError as err:
             failures.append(err)
             continue
@@ -269,6 +273,7 @@ class Learner:
     dqn: DQN
     replay: ReplayBuffer
     rng: np.random.Generator
+    pending_evaluations: dict = field(default_factory=dict)  # restored: evaluations a kill left out
 
 
 def read_config(run_dir: str | Path) -> DQNConfig:
@@ -441,7 +446,9 @@ def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n
 
 
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
-    """update: the TD updates and target syncs due between ``steps_before`` and ``state.global_step``."""
+    """update: the TD updates and target syncs due between ``steps_before`` and ``state.global_step``.
+
+    A non-finite loss raises :class:`~lmag_core.errors.TrainingDivergedError` naming the season."""
     def due(every: int) -> int:
         return state.global_step // every - steps_before // every
 
@@ -450,7 +457,12 @@ def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, 
         dqn.agent.fit_to_states(replay.observations[:len(replay)])
         dqn.target_network.load_state_dict(dqn.q_network.state_dict())
     for _ in range(n_updates):
-        state.losses.append(dqn.update(replay.sample(config.batch_size)))
+        stats = dqn.update(replay.sample(config.batch_size))
+        if not math.isfinite(stats["loss"]):
+            raise TrainingDivergedError(
+                f"season {state.episodes_done + 1}: a TD update gave a loss of {stats['loss']} (non-finite targets "
+                "or Q-values); the latest checkpoint still resumes: lower learning_rate or reward_scale")
+        state.losses.append(stats)
         state.updates = dqn.updates
     for _ in range(due(config.target_network_frequency)):
         dqn.sync_target()
@@ -472,20 +484,6 @@ def episode_row(state: TrainState, totals: SeasonTotals, env: int, epsilon: floa
     )
 
 
-def greedy_evaluation(agent: Agent, config: DQNConfig, state: TrainState, run_dir: Path, elapsed_s: float) -> dict:
-    """evaluate: greedy return under the training reward (mean over eval_episodes), logged to evaluations.jsonl."""
-    from lmag_core.evaluation import evaluate
-
-    result = evaluate(agent, site=config.site, weather=config.weather, episodes=config.eval_episodes,
-                      seed=config.eval_seed, reward=config.reward, mode=config.env_mode,
-                      max_episode_steps=config.max_episode_steps)
-    means = result.summary.loc["mean"].to_dict()
-    row = {"episode": state.episodes_done - 1, "episodes_done": state.episodes_done, "elapsed_s": elapsed_s,
-           **{k: float(v) for k, v in means.items()}}
-    runs.append_log(run_dir, EVAL_LOG, row)
-    return row
-
-
 # -- the loop -------------------------------------------------------------------------------------------
 def train(config: DQNConfig | None = None, out: str | Path | None = None, *, resume: str | Path | None = None,
           episodes: int | None = None, progress: bool = True,
@@ -493,22 +491,47 @@ def train(config: DQNConfig | None = None, out: str | Path | None = None, *, res
     """Train (or with ``resume`` continue) a run; returns the run folder.
 
     ``episodes`` overrides ``config.episodes`` (e.g. to extend a resumed run). ``callback(event, row)`` is
-    called with ``("episode", log row)`` after each season and ``("evaluation", row)`` after each greedy
-    evaluation; returning True stops training (after a final 'latest' checkpoint).
+    called with ``("episode", log row)`` after each season and ``("evaluation", row)`` when a greedy
+    evaluation is back (a few seasons after it was asked for: it runs beside training); returning True
+    stops training (after the evaluations in flight and a final 'latest' checkpoint).
     """
     with open_run(config, out, resume, episodes) as (run_dir, learner, state):
-        return _loop(run_dir, learner, state, progress, callback)
+        evaluator = BackgroundEvaluator(learner.config, learner.agent.n_layers) if learner.config.eval_every else None
+        try:
+            return _loop(run_dir, learner, state, progress, callback, evaluator)
+        finally:
+            if evaluator is not None:
+                evaluator.close()
+
+
+@dataclass
+class _Session:
+    """What the steps after a season share: the run folder, the learner, counters, clock and evaluator."""
+
+    run_dir: Path
+    learner: Learner
+    state: TrainState
+    callback: Callable[[str, dict], bool] | None
+    evaluator: BackgroundEvaluator | None
+    started: float = field(default_factory=time.time)
+    elapsed0: float = 0.0
+
+    def elapsed(self) -> float:
+        return self.elapsed0 + time.time() - self.started
 
 
 def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
-          callback: Callable[[str, dict], bool] | None) -> Path:
-    """Steps 1-5 until ``config.episodes`` seasons are done (or the callback stops them)."""
+          callback: Callable[[str, dict], bool] | None, evaluator: BackgroundEvaluator | None) -> Path:
+    """Steps 1-5 until ``config.episodes`` seasons are done (or the callback stops them).
+
+    The environments step while the learner updates: ``step_async`` (DSSAT runs in the workers), then the
+    updates due for the transitions stored so far, then ``step_wait``. The updates after a step therefore
+    sample the replay without that step's transitions, which the next step's updates include.
+    """
     config, envs, agent, dqn, replay, rng = (learner.config, learner.envs, learner.agent, learner.dqn,
                                              learner.replay, learner.rng)
-    session_start, elapsed0 = time.time(), state.elapsed_s
-
-    def elapsed() -> float:
-        return elapsed0 + time.time() - session_start
+    session = _Session(run_dir, learner, state, callback, evaluator, elapsed0=state.elapsed_s)
+    _resubmit(session)
 
     def new_season() -> tuple[SeasonTotals, float]:
         return SeasonTotals(extra={TRAINING_RETURN: config.reward}), time.time()
@@ -527,6 +550,7 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
     skipping = np.zeros(config.n_envs, dtype=np.int64)  # days left of an exploring stretch of 'nothing'
     omitting = np.zeros(config.n_envs, dtype=np.int64)  # days left of an N omission (explore_omit_n_days)
+    due_from = state.global_step  # updates are due for the steps from here to state.global_step
     try:
         while state.episodes_done < config.episodes:
             # 1. collect
@@ -535,11 +559,17 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
             omitting[resetting] = 0
             actions = select_actions(agent, states, epsilon, rng, config, skipping, omitting)
             actions = demos.actions(observations, actions, ~resetting, rng, lambda n: random_actions(rng, n, config))
-            next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+            # 3. update, while DSSAT runs the step: what the transitions stored so far made due
+            next_obs, rewards, terminations, truncations, infos = _step_while(
+                envs, actions, functools.partial(learn, dqn, replay, config, state, due_from))
+            due_from = state.global_step
             next_observations = split_batch(next_obs)
             next_states = agent.preprocess_batch(next_observations)
 
             # 2. store
+            if not np.isfinite(rewards[~resetting]).all():
+                raise TrainingDivergedError(f"season {state.episodes_done + 1}: the reward {config.reward!r} "
+                                            f"gave {rewards.tolist()}; choose finite reward weights")
             for i in range(config.n_envs):
                 if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
                     seasons[i] = new_season()
@@ -554,23 +584,25 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                 if ended:
                     ledgers[i].finish(replay, harvested=bool(terminations[i]))
                 seasons[i][0].add(info_at(infos, i), bool(terminations[i]))
-            steps_before = state.global_step
             state.global_step += int((~resetting).sum())
 
-            # 3. update
-            learn(dqn, replay, config, state, steps_before)
-
             # 4-5. finished seasons: log, evaluate, checkpoint
+            stop = _collect_evaluations(session)
             for i in np.flatnonzero((terminations | truncations) & ~resetting):
                 if state.episodes_done >= config.episodes:
                     break
                 totals, started_s = seasons[i]
-                row = episode_row(state, totals, int(i), epsilon, started_s, elapsed(), demos.playing(i)).to_dict()
+                row = episode_row(state, totals, int(i), epsilon, started_s, session.elapsed(),
+                                  demos.playing(i)).to_dict()
                 state.episodes_done += 1
                 runs.append_log(run_dir, EPISODE_LOG, row)
                 bar.update(1)
                 bar.set_postfix(ret=f"{row['return']:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
-                if _end_of_episode(row, agent, dqn, replay, rng, config, state, run_dir, elapsed, callback):
+                stop = _end_of_episode(row, session) or stop
+                if stop or state.episodes_done >= config.episodes:
+                    learn(dqn, replay, config, state, due_from)  # the last step's updates, then the checkpoint
+                    due_from = state.global_step
+                    _finish(session)
                     return run_dir
             resetting = terminations | truncations
             observations, states = next_observations, next_states
@@ -579,27 +611,76 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     return run_dir
 
 
-def _end_of_episode(row: dict, agent: Agent, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator,
-                    config: DQNConfig, state: TrainState, run_dir: Path, elapsed: Callable[[], float],
-                    callback: Callable[[str, dict], bool] | None) -> bool:
-    """evaluate and checkpoint after a logged season; True when the callback asked to stop."""
-    stop = bool(callback and callback("episode", row))
-    evaluating = config.eval_every == 0 or state.episodes_done % config.eval_every == 0
-    score = row["return"]  # without evaluations, 'best' tracks the training return
-    if config.eval_every and evaluating:
-        evaluation = greedy_evaluation(agent, config, state, run_dir, elapsed())
-        score = evaluation["return"]
-        stop = bool(callback and callback("evaluation", evaluation)) or stop
-    if evaluating and score > state.best_return:
-        state.best_return = score
-        save_checkpoint(run_dir, "best", agent, state=state)
-    if stop or state.episodes_done % config.checkpoint_every == 0 or state.episodes_done == config.episodes:
-        state.elapsed_s = elapsed()
-        save_checkpoint(run_dir, "latest", agent, dqn, replay, rng, state)
+def _step_while(envs: gym.vector.VectorEnv, actions: np.ndarray, work: Callable[[], None]) -> tuple:
+    """``envs.step(actions)`` with ``work()`` done while the workers step (in-process envs: before the step)."""
+    if isinstance(envs, gym.vector.AsyncVectorEnv):
+        envs.step_async(actions)
+        work()
+        return envs.step_wait()
+    work()
+    return envs.step(actions)
+
+
+def _resubmit(session: _Session) -> None:
+    """On resume: the evaluations a kill left out (saved in the checkpoint, not in the log) go out again, and
+    'best' counts the evaluations logged after the checkpoint was written."""
+    logged = [r for r in read_log(session.run_dir, EVAL_LOG) if isinstance(r.get("return"), int | float)]
+    if logged:
+        session.state.best_return = max(session.state.best_return, max(float(r["return"]) for r in logged))
+    seen = {r.get("episodes_done") for r in logged}
+    pending, session.learner.pending_evaluations = session.learner.pending_evaluations, {}
+    for episodes, weights in pending.items():
+        if episodes not in seen and session.evaluator is not None:
+            session.evaluator.submit(episodes, session.elapsed(), weights)
+
+
+def _collect_evaluations(session: _Session, wait: bool = False) -> bool:
+    """Log the evaluations that are back (``wait``: all in flight); a better one becomes 'best'. True when the
+    callback asked to stop."""
+    if session.evaluator is None:
+        return False
+    stop = False
+    for row, weights in session.evaluator.done(wait):
+        runs.append_log(session.run_dir, EVAL_LOG, row)
+        cb = session.callback
+        stop = bool(cb and cb("evaluation", row)) or stop
+        if row["return"] > session.state.best_return:
+            session.state.best_return = row["return"]
+            best = TrainState(**{**asdict(session.state), "episodes_done": row["episodes_done"]})
+            save_checkpoint(session.run_dir, "best", session.learner.agent.copy_with(weights), state=best)
     return stop
 
 
+def _end_of_episode(row: dict, session: _Session) -> bool:
+    """evaluate (sent off) and checkpoint after a logged season; True when the callback asked to stop."""
+    config, state = session.learner.config, session.state
+    stop = bool(session.callback and session.callback("episode", row))
+    evaluating = config.eval_every == 0 or state.episodes_done % config.eval_every == 0
+    if config.eval_every and evaluating:
+        session.evaluator.submit(state.episodes_done, session.elapsed(), session.learner.agent.snapshot())
+    elif evaluating and row["return"] > state.best_return:  # without evaluations, 'best' tracks training returns
+        state.best_return = row["return"]
+        save_checkpoint(session.run_dir, "best", session.learner.agent, state=state)
+    if not stop and state.episodes_done % config.checkpoint_every == 0 and state.episodes_done < config.episodes:
+        _save_latest(session)
+    return stop
+
+
+def _save_latest(session: _Session) -> None:
+    learner, state = session.learner, session.state
+    state.elapsed_s = session.elapsed()
+    pending = session.evaluator.pending if session.evaluator is not None else {}
+    save_checkpoint(session.run_dir, "latest", learner.agent, learner.dqn, learner.replay, learner.rng, state,
+                    pending)
+
+
+def _finish(session: _Session) -> None:
+    """The end of a session: wait for the evaluations in flight, then the final 'latest' checkpoint."""
+    _collect_evaluations(session, wait=True)
+    _save_latest(session)
+
+
 __all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "Learner", "TrainState",
-           "build_agent", "checkpoint_dir", "episode_row", "greedy_evaluation", "learn", "load_checkpoint",
+           "build_agent", "checkpoint_dir", "episode_row", "learn", "load_checkpoint",
            "make_vector_env", "open_run", "read_config", "read_log", "restore", "save_checkpoint", "select_actions",
            "train"]

@@ -37,10 +37,11 @@ is the encoder ``config.encoder`` names, loaded from the user's own copy.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,6 +65,7 @@ from lmag_core.config import JSONConfig
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean", "project")
 INPUT_NORM_SCALES = ("dimension", "global")  # input_norm: each dimension by its own std, or all by one
+FROZEN_DTYPES = ("float32", "bfloat16")
 PER_TOKEN = ("flatten", "project")  # poolings that keep one slot per token: the text's length is fixed
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -100,6 +102,10 @@ class LMQNetworkConfig(JSONConfig):
     # vector goes and the state's changes reach unit size without stretching a direction the first states
     # hardly moved (per dimension, such a direction is scaled up to 100x and can blow up on later states)
     input_norm_scale: str = "dimension"
+    # the frozen part's arithmetic ('top-k', 'frozen'): 'bfloat16' runs its matmuls under CPU autocast, 3x
+    # faster where the CPU has bf16 units, features off by ~2 % of their state-driven spread (docs/text_and_lm.md);
+    # the cached features, the trained layers and the head stay float32
+    frozen_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -107,6 +113,8 @@ class LMQNetworkConfig(JSONConfig):
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.input_norm_scale not in INPUT_NORM_SCALES:
             raise ValueError(f"input_norm_scale must be one of {INPUT_NORM_SCALES}, got {self.input_norm_scale!r}")
+        if self.frozen_dtype not in FROZEN_DTYPES:
+            raise ValueError(f"frozen_dtype must be one of {FROZEN_DTYPES}, got {self.frozen_dtype!r}")
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling must be one of {POOLINGS}, got {self.pooling!r}")
         for name in ("top_k", "seq_len", "token_dim", "n_actions", "cache_size"):
@@ -285,15 +293,22 @@ class LMQNetwork(nn.Module):
     def _cached(self, ids: torch.Tensor, mask: torch.Tensor, use_cache: bool, compute_rows) -> torch.Tensor:
         """``compute_rows(ids, mask)`` under no_grad, served from the feature cache when ``use_cache``."""
         if not use_cache:
-            with torch.no_grad():
-                return compute_rows(ids, mask)
+            with self._frozen_arithmetic():
+                return compute_rows(ids, mask).float()
 
         def compute(rows: np.ndarray) -> torch.Tensor:
             index = torch.as_tensor(rows, device=ids.device)
-            with torch.no_grad():
-                return compute_rows(ids[index], mask[index]).cpu()
+            with self._frozen_arithmetic():
+                return compute_rows(ids[index], mask[index]).float().cpu()
 
         return self.cache.get(ids.cpu().numpy(), mask.cpu().numpy(), compute).to(ids.device)
+
+    @contextlib.contextmanager
+    def _frozen_arithmetic(self) -> Iterator[None]:
+        """no_grad, and bfloat16 autocast when ``config.frozen_dtype`` asks for it."""
+        with torch.no_grad(), torch.autocast(next(self.head.parameters()).device.type, dtype=torch.bfloat16,
+                                             enabled=self.config.frozen_dtype == "bfloat16"):
+            yield
 
     def _frozen_head_input(self, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         return self._pool(self._lower_forward(ids, mask), mask)

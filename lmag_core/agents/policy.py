@@ -82,6 +82,28 @@ class Agent(ABC):
         """Fit what depends on the data, once, before the first update (the MLP's or LM head's ``input_norm``)."""
         return None
 
+    # snapshots: what a greedy evaluation in another process needs ------------------------------------
+    def trained_keys(self) -> list[str]:
+        """State-dict names of what training changes (the whole network; an LM's without its frozen part)."""
+        return list(self.network.state_dict())
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """A copy of the trained tensors now: with :meth:`load_snapshot`, the same Q-values later or elsewhere."""
+        state = self.network.state_dict()
+        return {k: state[k].detach().clone() for k in self.trained_keys()}
+
+    def load_snapshot(self, weights: dict[str, torch.Tensor]) -> None:
+        """Take the trained tensors of :meth:`snapshot` (exactly those keys)."""
+        missing = set(self.trained_keys()) ^ set(weights)
+        if missing:
+            raise ValueError(f"a snapshot of this agent holds exactly its trained tensors; these differ: "
+                             f"{sorted(missing)[:5]}")
+        self.network.load_state_dict(weights, strict=False)
+
+    @abstractmethod
+    def copy_with(self, weights: dict[str, torch.Tensor]) -> Agent:
+        """A separate agent holding the snapshot ``weights`` (an LM's shares the frozen encoder, read-only)."""
+
     @property
     @abstractmethod
     def state_size(self) -> int:
@@ -199,6 +221,11 @@ class MLPAgent(Agent):
         target.load_state_dict(self.network.state_dict())
         return target
 
+    def copy_with(self, weights: dict[str, torch.Tensor]) -> MLPAgent:
+        agent = MLPAgent(self.n_layers, self.hidden_sizes, self.seed, self.dueling, self.input_norm)
+        agent.load_snapshot(weights)
+        return agent
+
     def fit_to_states(self, states: np.ndarray) -> None:
         if self.input_norm:
             self.network.norm.fit(torch.from_numpy(np.asarray(states, dtype=np.float32)))
@@ -263,6 +290,14 @@ class LMAgent(Agent):
 
     def make_target(self) -> nn.Module:
         return self.network.make_target()
+
+    def trained_keys(self) -> list[str]:
+        return self.network.trained_keys()
+
+    def copy_with(self, weights: dict[str, torch.Tensor]) -> LMAgent:
+        agent = LMAgent(self.n_layers, network=self.network.make_target())
+        agent.load_snapshot(weights)
+        return agent
 
     def fit_to_states(self, states: np.ndarray) -> None:
         self.network.fit_input_norm(torch.from_numpy(np.asarray(states)))

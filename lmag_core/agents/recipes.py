@@ -55,8 +55,9 @@ RECIPES: dict[str, dict[str, dict]] = {
         # on three florida seeds of three; p 0.2 raised it again on two of them and on two zaragoza seeds; p 0.3
         # took the benchmark's three LM cells past 90 % of the best schedule (p 0.2: two), higher on two of four
         # seeds (+61, +81), level or lower on two (-14, -6) and cost the first 100 seasons (docs/training.md)
+        # the frozen MiniLM in bfloat16: its forward was 40 % of the learner's time (docs/training.md, "Speed")
         "lm": {"learning_rate": 1e-4, "return_bound": True, "explore_omit": 0.3,
-               "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000}},
+               "lm": {"mode": "frozen", "pooling": "mean", "cache_size": 200_000, "frozen_dtype": "bfloat16"}},
     },
 }
 
