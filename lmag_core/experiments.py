@@ -64,6 +64,8 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
     is refused with a RunLockedError naming this one's process and command.
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
+    if cells is not None:
+        _chosen_cells(grid, cells)  # an unknown cell is refused before any folder is made
     folder = runs_dir / grid.name
     folder.mkdir(parents=True, exist_ok=True)
     with runs.lock(folder):

@@ -141,16 +141,17 @@ def test_unknown_grid_is_a_one_line_usage_error_listing_the_grids(capsys):
 
 def test_a_cell_that_raises_is_recorded_as_failed_and_tried_again(tmp_path):
     """The Ray task's body on its own: a training error becomes failed.json and 'failed' in the status."""
-    path = write_grid(tmp_path, MINIMAL + 'site = "atlantis"\nagent = "mlp"\nepisodes = 1\n')
+    # a weather mode the embedded site does not offer: a valid DQNConfig, refused when training builds the env
+    path = write_grid(tmp_path, MINIMAL + 'site = "florida"\nweather = "fixed"\nagent = "mlp"\nepisodes = 1\n')
     grid = load_grid(path)
     (cell,) = grid.cells
     folder = cell_dir(tmp_path / "runs", cell)
     outcome = run_cell(cell, folder)
-    assert outcome["state"] == "failed" and "unknown site 'atlantis'" in outcome["error"]
+    assert outcome["state"] == "failed" and "offers weather generated" in outcome["error"]
     assert json.loads((folder / FAILED_FILE).read_text())["error"] == outcome["error"]
     assert cell_status(folder).state == "failed"
     (line,) = grid_status(grid, tmp_path / "runs")
-    assert line.startswith("failed   seed0") and "unknown site 'atlantis'" in line
+    assert line.startswith("failed   seed0") and "offers weather generated" in line
     assert not runs.is_run_folder(folder)  # the bad setting wrote no run
 
 
