@@ -133,7 +133,7 @@ dict_actions = st.one_of(st.fixed_dictionaries({"anfer": st.one_of(amounts, st.l
                                                 "amir": st.one_of(amounts, st.lists(amounts, max_size=2))}), anything)
 
 
-@settings(max_examples=40)
+@settings(max_examples=25)  # each applied amount is a DSSAT run
 @given(actions=st.lists(dict_actions, min_size=1, max_size=4))
 def test_dict_actions_of_any_amounts_are_applied_or_refused(quiet, actions):
     env = gym.make(ENV_ID, action_format="dict", n_cap_kg_ha=1e9, irrigation_cap_mm=1e9)  # no cap hides an amount
