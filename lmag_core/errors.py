@@ -80,3 +80,7 @@ class TrainingDivergedError(LmagError):
 
 class InvalidPolicyError(LmagError, TypeError):
     """An object given as a policy that is neither a policy nor a name or folder of one."""
+
+
+class NoCheckpointError(LmagError, FileNotFoundError):
+    """A run folder without the checkpoint asked for (no pointer yet: no season finished)."""

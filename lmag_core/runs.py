@@ -45,7 +45,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import ConfigError, LmagError
+from .errors import ConfigError, LmagError, NoCheckpointError
 
 CONFIG_FILE = "config.json"
 RUN_FILE = "run.json"
@@ -70,10 +70,6 @@ class RunFileError(LmagError):
     def with_todo(self, todo: str) -> RunFileError:
         """The same error with another piece of advice."""
         return RunFileError(self.path, self.problem, todo)
-
-
-class NoCheckpointError(LmagError, FileNotFoundError):
-    """A run folder without the checkpoint asked for (no pointer yet: no season finished)."""
 
 
 class RunLockedError(LmagError):
