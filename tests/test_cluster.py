@@ -78,8 +78,8 @@ def sessions(folder: Path) -> int:
 RAY_ENV = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
 
-def lmag(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([str(BIN / "lmag"), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+def lmag(*args: str, log=subprocess.PIPE) -> subprocess.Popen:
+    return subprocess.Popen([str(BIN / "lmag"), *args], stdout=log, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, env=RAY_ENV)
 
 
@@ -133,7 +133,8 @@ def test_tiny_grid_on_a_ray_head_resumes_a_killed_cell_and_refuses_a_second_run(
     args = ["experiment", "run", "tiny", "--address", ray_head["address"], "--runs-dir", str(runs_dir),
             "--results-dir", str(results_dir)]
     watched = cell_dir(runs_dir, grid.cells[0])
-    first = lmag(*args)
+    log = open(tmp_path / "first.log", "w")  # noqa: SIM115  (a file, not a pipe nobody reads while it runs)
+    first = lmag(*args, log=log)
     killed = []  # (pid, episodes done) of each worker killed: every attempt Ray makes, so that it gives up
     second = None
     deadline = time.time() + 240
@@ -149,7 +150,9 @@ def test_tiny_grid_on_a_ray_head_resumes_a_killed_cell_and_refuses_a_second_run(
             os.kill(pid, signal.SIGKILL)  # the Ray worker training the cell (it holds the run folder's lock)
             killed.append((pid, done))
         time.sleep(0.05)
-    output, _ = first.communicate(timeout=60)
+    first.wait(timeout=60)
+    log.close()
+    output = (tmp_path / "first.log").read_text()
     assert second is not None, output
     assert len(killed) == TASK_RETRIES + 1, f"the cell finished before it was killed enough: {killed}\n{output}"
     assert first.returncode == 1 and "died" in output, output  # Ray gave up on the cell; the run says so
