@@ -30,14 +30,13 @@ def choice(name: str, value: Any, choices: Iterable[str], allow_none: bool = Fal
     return value
 
 
-def number(name: str, value: Any, low: float = -math.inf, high: float = math.inf, *,
-           low_open: bool = False) -> float:
-    """``value`` as a float if it is a real number (not a bool) in [low, high] (low excluded when low_open)."""
+def number(name: str, value: Any, low: float = -math.inf, high: float = math.inf) -> float:
+    """``value`` as a float if it is a real number (not a bool) in [low, high]."""
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
     x = float(value) if ok else math.nan
-    inside = math.isfinite(x) and (x > low if low_open else x >= low) and x <= high
+    inside = math.isfinite(x) and low <= x <= high
     if not inside:
-        bound = f"{'>' if low_open else '>='} {low:g}" if math.isfinite(low) else ""
+        bound = f">= {low:g}" if math.isfinite(low) else ""
         bound += (" and " if bound and math.isfinite(high) else "") + (f"<= {high:g}" if math.isfinite(high) else "")
         raise ConfigError(f"{name}={shown(value)} is not a finite number{' ' + bound if bound else ''}; give one")
     return x
