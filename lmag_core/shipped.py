@@ -162,7 +162,7 @@ def frozen_fingerprint(agent) -> str | None:
     for key, tensor in sorted(network.state_dict().items()):
         if key not in trained:
             digest.update(key.encode())
-            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+            digest.update(tensor.detach().cpu().contiguous().numpy())  # the buffer itself: no 47 MB copy
     return digest.hexdigest()
 
 
