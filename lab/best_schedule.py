@@ -25,7 +25,7 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from lmag_core import LmagError
-from lmag_core.best_schedule import LiveResult, find_best_schedule
+from lmag_core.best_schedule import LiveResult, cache_key, find_best_schedule
 from lmag_core.errors import ConfigError
 from lmag_core.schedule import Schedule, SchedulePolicy
 from lmag_core.season import score_policies
@@ -79,6 +79,7 @@ class BestScheduleAction:
         if isinstance(time_budget_s, bool) or not isinstance(time_budget_s, int | float) \
                 or not math.isfinite(time_budget_s) or time_budget_s <= 0:
             raise ConfigError(f"time_budget_s={time_budget_s!r} must be a positive number of seconds, e.g. 60")
+        cache_key(site, weather, "RF1")  # an unknown site or a weather it cannot search is refused here, in one line
         self.weights, self.site, self.weather, self.seed = weights, site, weather, seed
         self.time_budget_s, self.return_column = float(time_budget_s), return_column
         self.table = pd.DataFrame() if table is None else table.copy()

@@ -26,6 +26,7 @@ import ipywidgets as W
 import pandas as pd
 
 from lmag_core import runs
+from lmag_core.errors import ConfigError
 
 from . import plots
 
@@ -124,6 +125,10 @@ class TrainingMonitor:
                  references: dict[str, float] | None = None):
         self.trainer = trainer
         self.poll_s = float(poll_s)
+        if references is not None and not (isinstance(references, dict) and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in references.values())):
+            raise ConfigError(f"references={references!r} must be a dict of label: return, e.g. "
+                              "lmag_core.best_schedule.training_references(site, reward), or None")
         self.references = dict(references or {})
         self.log_path: Path | None = Path(run) if run else None
         self.log = _log_frame(self.log_path)

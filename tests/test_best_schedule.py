@@ -10,7 +10,7 @@ import pytest
 from lab import RewardWeightsWidget
 from lab.best_schedule import BestScheduleAction
 from lmag_core.best_schedule import clear_cache, find_best_schedule, warm_starts
-from lmag_core.errors import ConfigError, InvalidWeightsError
+from lmag_core.errors import ConfigError, InvalidWeightsError, LmagError
 from lmag_core.schedule import evaluate_schedule
 
 WEIGHTS = "0.2,1.0,0.5,2.0"
@@ -85,6 +85,10 @@ def test_the_action_searches_in_the_background_draws_the_timeline_and_adds_a_row
     assert "cancelled" in action.status.value and not action.run_button.disabled
 
 
-def test_the_action_refuses_a_bad_budget():
+def test_the_action_refuses_a_bad_budget_site_or_weather():
     with pytest.raises(ConfigError, match="time_budget_s=-1"):
         BestScheduleAction(RewardWeightsWidget("RF1"), time_budget_s=-1)
+    with pytest.raises(ConfigError, match="not 'historical'"):
+        BestScheduleAction(RewardWeightsWidget("RF1"), "florida-1982", weather="historical")
+    with pytest.raises(LmagError, match="nowhere"):
+        BestScheduleAction(RewardWeightsWidget("RF1"), "nowhere")

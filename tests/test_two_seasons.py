@@ -57,3 +57,8 @@ def test_monitor_draws_the_greedy_curve_and_the_reference_lines(tmp_path):
     assert sorted(s.y0 for s in monitor.figure.layout.shapes) == sorted(references.values())
     assert monitor.first_above(baseline)["episodes_done"] == 10
     assert monitor.first_above(references["best schedule"]) is None
+
+
+def test_monitor_refuses_references_that_are_not_returns():
+    with pytest.raises(ConfigError, match="references=.*must be a dict of label: return"):
+        TrainingMonitor(references={"baseline": "high"})
