@@ -27,6 +27,7 @@ from plotly.subplots import make_subplots
 from lmag_core import LmagError
 from lmag_core.best_schedule import LiveResult, cache_key, find_best_schedule
 from lmag_core.errors import ConfigError
+from lmag_core.rewards import as_weights
 from lmag_core.schedule import Schedule, SchedulePolicy
 from lmag_core.season import score_policies
 
@@ -67,13 +68,14 @@ def update_timeline(fig: go.Figure, schedule: Schedule) -> None:
 class BestScheduleAction:
     """The *Best schedule for these weights* button for a :class:`RewardWeightsWidget` on one site.
 
-    ``table``: a comparison table (``score_policies``'s columns) the found schedule joins as a row; its return
-    under the weights goes in ``return_column`` (notebook 01 names that column ``custom``).
+    ``table``: a comparison table (``score_policies``'s columns) the found schedule joins as a row, with its
+    return under ``table_weights`` (the weights the table's ``return_column`` was scored under; default: those
+    searched for) in ``return_column`` (notebook 01 names that column ``custom``).
     """
 
     def __init__(self, weights: RewardWeightsWidget, site: str = "florida-1982", weather: str | None = None,
                  time_budget_s: float = 60.0, table: pd.DataFrame | None = None, return_column: str = "return",
-                 seed: int = 0):
+                 seed: int = 0, table_weights=None):
         if not isinstance(weights, RewardWeightsWidget):
             raise ConfigError(f"weights={weights!r} must be a RewardWeightsWidget (lab.RewardWeightsWidget())")
         if isinstance(time_budget_s, bool) or not isinstance(time_budget_s, int | float) \
@@ -82,6 +84,7 @@ class BestScheduleAction:
         cache_key(site, weather, "RF1")  # an unknown site or a weather it cannot search is refused here, in one line
         self.weights, self.site, self.weather, self.seed = weights, site, weather, seed
         self.time_budget_s, self.return_column = float(time_budget_s), return_column
+        self.table_weights = None if table_weights is None else as_weights(table_weights)
         self.table = pd.DataFrame() if table is None else table.copy()
         self.result: LiveResult | None = None
         self.error: Exception | None = None
@@ -163,10 +166,11 @@ class BestScheduleAction:
         """The table with the found schedule's row (scored once per schedule), replacing an older one."""
         schedule = result.schedule
         label = f"best schedule {schedule.reward}"
-        key = (schedule.site, schedule.weather, schedule.reward, schedule.events)
+        reward = self.table_weights or schedule.reward
+        key = (schedule.site, schedule.weather, schedule.events, as_weights(reward))
         if key not in self._rows:
             row = score_policies({label: SchedulePolicy(schedule, label)}, self.site, self.weather,
-                                 reward=schedule.reward).rename(columns={"return": self.return_column})
+                                 reward=reward).rename(columns={"return": self.return_column})
             self._rows[key] = row.iloc[0].to_dict()
         table = self.table[self.table["policy"] != label] if "policy" in self.table else self.table
         return pd.concat([table, pd.DataFrame([self._rows[key]])], ignore_index=True)
@@ -175,7 +179,7 @@ class BestScheduleAction:
         from .policy_comparison import styled
 
         update_timeline(self.timeline, result.schedule)
-        self.table_html.value = styled(self.table)
+        self.table_html.value = styled(self.table.rename(columns={self.return_column: "return"}))  # "Return"
         self.progress.value = 1.0
         self.progress.bar_style = "warning" if result.cancelled else "success"
         how = ("from the cache (asked before)" if result.cached else
@@ -192,6 +196,4 @@ class BestScheduleAction:
 
 
 def _label(reward) -> str:
-    from lmag_core.rewards import as_weights
-
     return ",".join(f"{x:g}" for x in as_weights(reward).as_tuple())

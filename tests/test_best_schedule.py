@@ -83,6 +83,16 @@ def test_the_action_searches_in_the_background_draws_the_timeline_and_adds_a_row
     assert list(action.table["policy"]) == ["florida-guideline", f"best schedule {result.schedule.reward}"]
     assert action.table["custom"].iloc[1] == pytest.approx(result.season_return)
     assert "cancelled" in action.status.value and not action.run_button.disabled
+    weights.set_weights("RF5")  # a second question: its row's `custom` is still under the table's weights
+    fixed = BestScheduleAction(weights, "florida-1982", time_budget_s=1, table=table, return_column="custom",
+                               table_weights=WEIGHTS)
+    fixed.on_run()
+    rf5 = fixed.wait(60)
+    assert rf5.schedule.reward == "RF5"
+    row = fixed.table.iloc[-1]
+    assert row["RF5"] == pytest.approx(rf5.season_return)
+    assert row["custom"] == pytest.approx(evaluate_schedule(rf5.schedule.events, "florida-1982", WEIGHTS)
+                                          .returns["return"])
 
 
 def test_the_action_refuses_a_bad_budget_site_or_weather():
