@@ -64,3 +64,11 @@ def test_every_shipped_policy_loaded_in_one_process_fits_the_memory_target():
     rss_mb = int(out.stdout.split()[-1])
     print(f"peak RSS with all {len(shipped.names())} shipped policies: {rss_mb} MB")
     assert rss_mb <= RSS_TARGET_MB
+
+
+def test_loading_an_encoder_prints_nothing(capfd):
+    from lmag_core.agents.lm_models import load_encoder
+
+    load_encoder()
+    out, err = capfd.readouterr()
+    assert "Loading weights" not in out + err and not err.strip(), err  # transformers' bar would land in widgets
