@@ -9,12 +9,18 @@ continues from its latest checkpoint. The loop is CleanRL's, in named steps:
    ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`; at harvest, each
    of the season's rows gets its observed return to the end (:class:`~lmag_core.agents.replay.SeasonReturns`);
 3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
-   ``target_network_frequency``;
+   ``target_network_frequency``; done while the environment workers step (``step_async`` → updates →
+   ``step_wait``), so DSSAT and the learner run at once, and the updates after a step sample the replay
+   without that step's transitions;
 4. **log and evaluate**: a row per finished season in ``episodes.jsonl``; every ``eval_every`` seasons a
-   greedy evaluation in ``evaluations.jsonl``;
+   snapshot of the agent goes to a greedy evaluation in its own process (:mod:`lmag_core.evaluator`), whose
+   row reaches ``evaluations.jsonl`` (and the callback) a few seasons later;
 5. **checkpoint**: 'best' when the score (greedy return, or the training return without evaluations) beats
-   the best so far; 'latest' (resumable: networks, optimiser, replay, RNG states) every
-   ``checkpoint_every`` seasons and at the end.
+   the best so far, with the weights that were evaluated; 'latest' (resumable: networks, optimiser, replay,
+   RNG states, the snapshots still being evaluated) every ``checkpoint_every`` seasons and at the end.
+
+A non-finite reward or loss stops the run with :class:`~lmag_core.errors.TrainingDivergedError` naming the
+season; the latest checkpoint, written before, still resumes.
 
 A checkpoint holds ``agent/`` (agent.json + safetensors), ``target.safetensors``, ``optimizer.pt`` (read with
 ``torch.load(weights_only=True)``), ``replay.safetensors``, ``rng.safetensors`` and ``state.json`` (counters,

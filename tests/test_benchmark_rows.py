@@ -82,7 +82,7 @@ def test_a_cell_that_trains_something_else_is_refused(bench, tmp_path):
         bench.take_rows("lm_lean", "florida-1982__RF1__lean__seed1", "old", target=1414.35)
     assert not (tmp_path / "replaced").exists()
     with pytest.raises(SystemExit, match="not a benchmark cell"):
-        bench.take_rows("lm_omit_seeds", "florida-1982__RF1__omit__seed2", "old", target=1414.35)
+        bench.take_rows("lm_omit_zaragoza1", "zaragoza-1995__RF1__omit02__seed1", "old", target=1087.74)
 
 
 def test_a_run_folder_of_that_cell_must_be_moved_away_first(bench, tmp_path):

@@ -62,9 +62,12 @@ def test_update_is_bit_identical_to_the_tensor_by_tensor_reference(agent_name):
             dqn.optimizer = torch.optim.Adam(dqn.trainable, lr=config.learning_rate, foreach=False)
         rng = np.random.default_rng(1)
         replay = ReplayBuffer(600, agent.state_size, agent.state_dtype, seed=0)
+        size = agent.state_size
+
+        def draw(size=size, rng=rng):
+            return rng.random(size).astype(np.float32) if agent_name == "mlp" else rng.integers(1000, 3000, size)
+
         for _ in range(500):
-            draw = (lambda: rng.random(agent.state_size).astype(np.float32)) if agent_name == "mlp" else (
-                lambda: rng.integers(1000, 3000, agent.state_size))
             write = replay.add(draw(), int(rng.integers(25)), float(rng.normal()), draw(), bool(rng.random() < 0.05), 8)
             if rng.random() < 0.5:
                 replay.set_return(write, float(rng.normal()))
