@@ -22,57 +22,40 @@ continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 A non-finite reward or loss stops the run with :class:`~lmag_core.errors.TrainingDivergedError` naming the
 season; the latest checkpoint, written before, still resumes.
 
-A checkpoint holds ``agent/`` (agent.json + safetensors), ``target.safetensors``, ``optimizer.pt`` (read with
-``torch.load(weights_only=True)``), ``replay.safetensors``, ``rng.safetensors`` and ``state.json`` (counters,
-NumPy RNG state): nothing is unpickled. On resume the logs are cut back to the episodes the checkpoint had
-seen, so every episode appears exactly once. Seasons in progress at the kill are replayed from a fresh reset
-(the environments are reseeded from the episode count), so a resumed run is a valid continuation but not
-bit-identical to an uninterrupted one.
-
-Faults (docs/faults.md): the config, the site and the agent are built before the run folder is written, so a
-bad setting leaves nothing behind; a session holds the folder's lock (:func:`lmag_core.runs.lock`), so a
-second one is refused. The pointer of a checkpoint carries the checksum of each of its files; a resume whose
-latest checkpoint is damaged falls back to the previous one (a :class:`~lmag_core.runs.RunWarning` says which
-episodes are re-run), and one that cannot resume raises :class:`~lmag_core.runs.RunFileError` naming the file,
-with the run folder unchanged.
-
-Vector environments: ``n_envs > 1`` runs ``gymnasium.vector.AsyncVectorEnv`` (one subprocess per env, so
-DSSAT runs use several cores); 1 runs a ``SyncVectorEnv`` in-process. Gymnasium 1.x autoresets on the
-*next* step: the step after a terminal step only resets that env, and its transition is not stored.
+Checkpoints (what one holds, restoring from it) are :mod:`lmag_core.checkpoints`; the run folder opened,
+locked and its learner built, :mod:`lmag_core.sessions`; exploration, :mod:`lmag_core.agents.exploration`.
+On resume the logs are cut back to the episodes the checkpoint had seen, so every episode appears exactly
+once. Seasons in progress at the kill are replayed from a fresh reset (the environments are reseeded from the
+episode count), so a resumed run is a valid continuation but not bit-identical to an uninterrupted one.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import json
-import logging
 import math
 import time
-import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from lmag_core import runs
-from lmag_core.actions import N_ACTIONS, NOTHING, from_levels, levels
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
-from lmag_core.agents.policy import Agent, make_agent, split_batch
+from lmag_core.agents.exploration import omit_applications, random_actions, select_actions
+from lmag_core.agents.policy import split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer, SeasonReturns
-from lmag_core.errors import ConfigError, LmagError, TrainingDivergedError
-from lmag_core.evaluator import PENDING_FILE, BackgroundEvaluator, load_pending, save_pending
+from lmag_core.checkpoints import TrainState, load_checkpoint, restore, save_checkpoint
+from lmag_core.errors import TrainingDivergedError
+from lmag_core.evaluator import BackgroundEvaluator
 from lmag_core.rewards import PRESETS
 from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
+from lmag_core.sessions import Learner, build_agent, make_vector_env, open_run, read_config
 from lmag_core.totals import SeasonTotals, info_at
 
-LOG = logging.getLogger("lmag")  # notes (INFO) the lmag command prints; silent in Python by default
 RESEED_STRIDE = 7919  # environment seeds after a resume: seed + stride * episodes_done
 TRAINING_RETURN = "return"  # the name of the training reward's total in a season's tally
 
@@ -109,348 +92,7 @@ class EpisodeRow:
 EPISODE_FIELDS = tuple(EpisodeRow(0, 0, 0, 0, None, 0, 0, 0, 0, 0, 0, 0, 0, None, None, 0, {}).to_dict())
 
 
-# -- environments ---------------------------------------------------------------------------------------
-def _make_env(site: str, weather: str | None, env_mode: str, reward: str, max_episode_steps: int | None) -> gym.Env:
-    from lmag_core.env import DSSATMaizeEnv
-
-    env = DSSATMaizeEnv(site=site, weather=weather, mode=env_mode, reward=reward)
-    if max_episode_steps is not None:
-        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
-    return env
-
-
-def make_vector_env(config: DQNConfig) -> gym.vector.VectorEnv:
-    """``config.n_envs`` DSSAT environments: subprocesses (AsyncVectorEnv) when more than one."""
-    factory = functools.partial(_make_env, config.site, config.weather, config.env_mode, config.reward,
-                                config.max_episode_steps)
-    fns = [factory] * config.n_envs
-    mode = gym.vector.AutoresetMode.NEXT_STEP
-    if config.n_envs == 1:
-        return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
-    return gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode)
-
-
-# -- counters and checkpoints ---------------------------------------------------------------------------
-@dataclass
-class TrainState:
-    """Counters saved in every checkpoint."""
-
-    episodes_done: int = 0
-    global_step: int = 0  # environment steps (all envs; reset steps not counted)
-    updates: int = 0
-    best_return: float = -math.inf
-    elapsed_s: float = 0.0  # training wall time over all sessions
-    sessions: int = 1
-    losses: list = field(default_factory=list)  # update stats since the last logged episode (not saved)
-
-
-def save_checkpoint(run_dir: Path, name: str, agent: Agent, dqn: DQN | None = None,
-                    replay: ReplayBuffer | None = None, rng: np.random.Generator | None = None,
-                    state: TrainState | None = None, pending: dict | None = None) -> Path:
-    """Write a checkpoint folder atomically and point ``name`` ('latest' or 'best') at it, with checksums.
-
-    'latest' keeps the checkpoint before it as the pointer's ``previous`` (what a resume falls back to), and
-    the snapshots of the evaluations still in flight (``pending``), which a resume sends out again.
-    """
-    from safetensors.torch import save_file
-
-    folder = f"{name}-ep{state.episodes_done:06d}" if state is not None else name
-    info = {"episodes_done": state.episodes_done} if state is not None else {}
-    with runs.new_checkpoint(run_dir, name, folder, keep_previous=name == "latest", **info) as tmp:
-        agent.save(tmp / runs.AGENT_DIR)
-        if dqn is not None:  # a full, resumable checkpoint
-            save_file({k: v.detach().contiguous() for k, v in dqn.target_network.state_dict().items()},
-                      tmp / "target.safetensors")
-            torch.save(dqn.optimizer.state_dict(), tmp / "optimizer.pt")
-            save_file(replay.state_dict(), tmp / "replay.safetensors")
-            save_file({"torch": torch.get_rng_state()}, tmp / "rng.safetensors")
-            counters = {k: v for k, v in asdict(state).items() if k != "losses"}
-            counters["best_return"] = None if counters["best_return"] == -math.inf else counters["best_return"]
-            (tmp / "state.json").write_text(json.dumps(
-                {"counters": counters, "replay": replay.counters(), "exploration_rng": rng.bit_generator.state},
-                indent=2))
-            save_pending(tmp, pending or {})
-    return checkpoint_dir(run_dir, name)
-
-
-def _part(path: Path, read: Callable[[Path], object]) -> object:
-    """``read(path)``, a failure of which becomes a RunFileError naming the file."""
-    try:
-        return read(path)
-    except runs.RunFileError:
-        raise
-    except Exception as err:  # safetensors, torch.load, JSON and state-dict errors alike: the file is bad
-        raise runs.damaged(path, err) from None
-
-
-def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator) -> TrainState:
-    """Restore networks, optimiser, replay and RNG states from a full checkpoint; returns the counters.
-
-    A missing, damaged or misfitting file raises :class:`~lmag_core.runs.RunFileError` naming it.
-    """
-    from safetensors.torch import load_file
-
-    saved = Agent.load(folder / runs.AGENT_DIR)  # a RunFileError of its own names the agent's file
-    _part(folder / runs.AGENT_DIR, lambda _: dqn.q_network.load_state_dict(saved.network.state_dict()))
-    _part(folder / "target.safetensors", lambda p: dqn.target_network.load_state_dict(load_file(p)))
-    _part(folder / "optimizer.pt", lambda p: dqn.optimizer.load_state_dict(torch.load(p, weights_only=True)))
-    data = _part(folder / "state.json", lambda p: _state_json(json.loads(p.read_text())))
-    _part(folder / "replay.safetensors",
-          lambda p: replay.load_state_dict(load_file(p), data["replay"]["pos"], data["replay"]["full"]))
-
-    def counters_and_rng(_: Path) -> None:
-        replay.load_counters(data["replay"])
-        rng.bit_generator.state = data["exploration_rng"]
-
-    _part(folder / "state.json", counters_and_rng)
-    _part(folder / "rng.safetensors", lambda p: torch.set_rng_state(load_file(p)["torch"]))
-    counters = data["counters"]
-    if counters["best_return"] is None:
-        counters["best_return"] = -math.inf
-    state = TrainState(**counters)
-    dqn.updates = state.updates
-    return state
-
-
-def _state_json(data: object) -> dict:
-    keys = {"counters", "replay", "exploration_rng"}
-    if not isinstance(data, dict) or not keys <= set(data) or not isinstance(data["counters"], dict):
-        raise ValueError(f"expected the keys {', '.join(sorted(keys))}")
-    TrainState(**data["counters"])  # unknown or missing counters raise here
-    return data
-
-
-def restore(run_dir: Path, learner: Learner) -> tuple[TrainState, dict | None, str | None]:
-    """The latest checkpoint loaded into ``learner`` (nothing is written): its counters, the pointer entry it
-    came from and, when it is the previous checkpoint because the latest is damaged, a warning to show.
-
-    No checkpoint yet: fresh counters. Neither checkpoint usable: RunFileError naming the damaged file.
-    """
-    entries = runs.checkpoint_entries(run_dir, "latest")
-    failures: list[runs.RunFileError] = []
-    for entry in entries:
-        try:
-            folder = runs.verify_checkpoint(run_dir, "latest", entry)
-            state = load_checkpoint(folder, learner.dqn, learner.replay, learner.rng)
-            learner.pending_evaluations = _part(folder / PENDING_FILE, lambda p: load_pending(p.parent))
-        except runs.RunFileError as err:
-            failures.append(err)
-            continue
-        state.sessions += 1
-        if not failures:
-            return state, entry, None
-        logged = [r["episode"] for r in read_log(run_dir) if isinstance(r.get("episode"), int)]
-        last = max([state.episodes_done - 1, *logged, entries[0].get("episodes_done", 0) - 1])
-        done = state.episodes_done
-        span = f"episode {done}" if last == done else f"episodes {done}-{last}"
-        rerun = f"{span} (as numbered in {EPISODE_LOG}) will be re-run" if last >= done else "no episode is lost"
-        bad = failures[0]
-        return state, entry, (f"{bad.path}: {bad.problem}; resuming from the previous checkpoint "
-                              f"{entry['checkpoint']} ({done} done): {rerun}")
-    if not entries:
-        return TrainState(), None, None
-    first = failures[0]
-    others = "".join(f"; the previous checkpoint is damaged too ({e.path}: {e.problem})" for e in failures[1:])
-    raise runs.RunFileError(first.path, first.problem + others,
-                            "no good checkpoint to resume from: restore the file from a copy, or start the run "
-                            "again (lmag train --out <new folder>)")
-
-
-def _check_best(run_dir: Path, state: TrainState) -> str | None:
-    """A warning when the 'best' checkpoint is damaged; the next evaluated episode then writes a new one."""
-    if not runs.has_checkpoint(run_dir, "best"):
-        return None
-    try:
-        runs.verify_checkpoint(run_dir, "best", under=runs.AGENT_DIR)
-    except runs.RunFileError as err:
-        state.best_return = -math.inf
-        return f"{err.path}: {err.problem}; the next evaluated episode writes a new best checkpoint"
-    return None
-
-
-# -- the run folder -------------------------------------------------------------------------------------
-@dataclass
-class Learner:
-    """What a session trains with: its environments, agent, DQN, replay and exploration RNG."""
-
-    config: DQNConfig
-    envs: gym.vector.VectorEnv
-    agent: Agent
-    dqn: DQN
-    replay: ReplayBuffer
-    rng: np.random.Generator
-    pending_evaluations: dict = field(default_factory=dict)  # restored: evaluations a kill left out
-
-
-def read_config(run_dir: str | Path) -> DQNConfig:
-    """A run folder's config; a damaged config.json raises RunFileError naming it."""
-    path = Path(run_dir) / CONFIG_FILE
-    try:
-        return DQNConfig.from_json(path)
-    except ConfigError as err:
-        problem = str(err).removeprefix(f"{path}: ")
-        raise runs.RunFileError(path, problem, "the run cannot be resumed or evaluated without it: restore it from "
-                                               "a copy, or start a new run (lmag train --out <new folder>)") from None
-
-
-def build_agent(config: DQNConfig, n_layers: int) -> Agent:
-    """``make_agent``, with what the config asks for that cannot be built (top_k, encoder) as a ConfigError."""
-    try:
-        return make_agent(config, n_layers)
-    except LmagError:
-        raise
-    except (ValueError, TypeError, OSError) as err:
-        raise ConfigError(f"cannot build the {config.agent_label} agent: {err}") from None
-
-
-def _build_learner(config: DQNConfig) -> Learner:
-    """Seed, then build the environments, agent, DQN and replay (the caller closes ``envs``)."""
-    torch.manual_seed(config.seed)
-    if config.torch_threads:
-        torch.set_num_threads(config.torch_threads)
-    rng = np.random.default_rng(config.seed)  # exploration
-    envs = make_vector_env(config)
-    try:
-        agent = build_agent(config, envs.single_observation_space["sw"].shape[0])
-        dqn = DQN(agent, config)
-        replay = ReplayBuffer(config.buffer_size, agent.state_size, agent.state_dtype, seed=config.seed)
-    except BaseException:
-        envs.close()
-        raise
-    return Learner(config, envs, agent, dqn, replay, rng)
-
-
-def _write_config(run_dir: Path, config: DQNConfig) -> None:
-    runs.write_atomic(run_dir / CONFIG_FILE, json.dumps(config.to_dict(), indent=2) + "\n")
-
-
-@contextmanager
-def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Path | None,
-             episodes: int | None) -> Iterator[tuple[Path, Learner, TrainState]]:
-    """The run folder, locked, with its learner and counters: a new folder for ``config``, or ``resume``'s.
-
-    Everything that can fail is checked before anything is written: the config, the site and the agent (the
-    environments and the agent are built first), and on resume the checkpoint (its checksums, then loading
-    it; a damaged latest falls back to the previous one with a RunWarning). A folder holding only a failed
-    start's config.json is taken over by a new run. The lock is held until the context ends.
-    """
-    if resume is not None:
-        run_dir = Path(resume)
-        if not runs.is_run_folder(run_dir):
-            raise FileNotFoundError(f"{run_dir} is not a run folder (no {CONFIG_FILE})")
-        with runs.lock(run_dir):
-            saved = read_config(run_dir)
-            config = saved if episodes is None else saved.replace(episodes=int(episodes))
-            try:
-                learner = _build_learner(config)
-            except ConfigError as err:
-                raise runs.RunFileError(run_dir / CONFIG_FILE, str(err), "this run cannot be resumed; start a new "
-                                        "run (lmag train --out <new folder>)") from None
-            try:
-                state, entry, warning = restore(run_dir, learner)
-                if state.episodes_done > config.episodes:
-                    raise ConfigError(f"{run_dir} has done {state.episodes_done} episodes already, more than "
-                                      f"episodes={config.episodes}: ask for {state.episodes_done} or more")
-                best_warning = _check_best(run_dir, state)
-                # all checked: now write
-                runs.adopt(run_dir)
-                for text in (warning, best_warning):
-                    if text:
-                        warnings.warn(runs.RunWarning(text), stacklevel=2)
-                if config.episodes != saved.episodes:  # asked for: a note (the lmag command shows it), no warning
-                    LOG.info("%s: the run's length changes from %d to %d episodes", run_dir, saved.episodes,
-                             config.episodes)
-                if warning:
-                    runs.point(run_dir, "latest", entry)
-                if config != saved:
-                    _write_config(run_dir, config)
-                runs.cut_logs(run_dir, state.episodes_done)
-                yield run_dir, learner, state
-            finally:
-                learner.envs.close()
-        return
-    config = config or DQNConfig()
-    run_dir = Path(out) if out is not None else Path("runs") / runs.run_name(config)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise FileExistsError(f"{run_dir} is a file, not a run folder; choose another folder")
-    if runs.holds_run(run_dir):
-        raise FileExistsError(f"{run_dir} already holds a run; resume it or choose another folder")
-    learner = _build_learner(config)
-    created = not run_dir.exists()
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        with runs.lock(run_dir):
-            runs.start_run(run_dir)  # refuses a run that another process started meanwhile
-            _write_config(run_dir, config)
-            created = False
-            yield run_dir, learner, TrainState()
-    finally:
-        learner.envs.close()
-        if created:  # this call made the folder and started nothing in it
-            with contextlib.suppress(OSError):
-                run_dir.rmdir()
-
-
 # -- the steps of the loop ------------------------------------------------------------------------------
-def random_actions(rng: np.random.Generator, n: int, config: DQNConfig) -> np.ndarray:
-    """Exploration's actions: uniform over the 25 (the paper), or N and water each applied with a probability."""
-    if config.explore_n_prob is None and config.explore_w_prob is None:
-        return rng.integers(0, N_ACTIONS, size=n)
-
-    def level(p: float | None) -> np.ndarray:  # 0..4 on the 5-level grid; p: the chance of a non-zero level
-        if p is None:
-            return rng.integers(0, 5, size=n)
-        return np.where(rng.random(n) < p, rng.integers(1, 5, size=n), 0)
-
-    n_level = level(config.explore_n_prob)  # drawn first: the order of the draws seeds a run
-    return from_levels(n_level, level(config.explore_w_prob))
-
-
-def select_actions(agent: Agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   config: DQNConfig, skipping: np.ndarray | None = None,
-                   omitting: np.ndarray | None = None) -> np.ndarray:
-    """collect: ε-greedy actions for all environments, from one batched Q-network forward.
-
-    ``skipping`` (with ``config.explore_skip_days``): days each environment still holds an exploring
-    'nothing'; updated in place. Such a day does nothing, and a new exploring 'nothing' holds for n days.
-    ``omitting`` (with ``config.explore_omit``): days each environment still leaves out the greedy N; updated
-    in place.
-    """
-    n = len(states)
-    explore = rng.random(n) < epsilon
-    randoms = random_actions(rng, n, config)
-    if skipping is not None and config.explore_skip_days is not None:
-        held = skipping > 0
-        skipping[held] -= 1
-        starts = explore & ~held & (randoms == NOTHING)
-        skipping[starts] = np.minimum(rng.zipf(2.0, size=int(starts.sum())), config.explore_skip_days) - 1
-        explore, randoms = explore | held, np.where(held, NOTHING, randoms)
-    greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
-    if config.explore_omit is not None:
-        greedy = omit_applications(greedy, rng, config.explore_omit, config.explore_omit_n_days, omitting, explore)
-    return np.where(explore, randoms, greedy).astype(np.int64)
-
-
-def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n_days: int = 1,
-                      omitting: np.ndarray | None = None, exploring: np.ndarray | None = None) -> np.ndarray:
-    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``.
-
-    With ``omitting`` (days left, per environment, updated in place) an N omission on a day that is not
-    ``exploring`` goes on for ``n_days`` days: every greedy N dose in them is left out.
-    """
-    n_level, w_level = levels(actions)
-    drop_n, drop_w = rng.random(len(actions)) < p, rng.random(len(actions)) < p
-    if omitting is not None and n_days > 1:
-        held = omitting > 0
-        omitting[held] -= 1
-        starts = drop_n & ~held & (n_level > 0)
-        if exploring is not None:
-            starts &= ~exploring
-        omitting[starts] = n_days - 1
-        drop_n |= held
-    return from_levels(np.where(drop_n, 0, n_level), np.where(drop_w, 0, w_level))
-
-
 def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, steps_before: int) -> None:
     """update: the TD updates and target syncs due between ``steps_before`` and ``state.global_step``.
 
@@ -687,6 +329,6 @@ def _finish(session: _Session) -> None:
 
 
 __all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "Learner", "TrainState",
-           "build_agent", "checkpoint_dir", "episode_row", "learn", "load_checkpoint",
-           "make_vector_env", "open_run", "read_config", "read_log", "restore", "save_checkpoint", "select_actions",
-           "train"]
+           "build_agent", "checkpoint_dir", "episode_row", "learn", "load_checkpoint", "make_vector_env",
+           "omit_applications", "open_run", "random_actions", "read_config", "read_log", "restore", "save_checkpoint",
+           "select_actions", "train"]
