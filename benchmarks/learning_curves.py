@@ -82,6 +82,10 @@ def run_cell(agent: str, site: str, seed: int, budget: int, target: float, max_m
     if done and (done["stopped"] == "target" or done.get("budget_seasons", 0) >= budget):
         return run_dir  # finished: at the target, or at a budget at least this large
     reason = {"stopped": "budget", "budget_seasons": budget}
+    if runs.is_run_folder(run_dir) and any(r["return"] >= target for r in runs.read_log(run_dir, runs.EVAL_LOG)):
+        reason["stopped"] = "target"  # got there before it was interrupted: done
+        runs.write_atomic(run_dir / "done.json", json.dumps(reason) + "\n")
+        return run_dir
 
     def stop(event: str, row: dict) -> bool:
         if event == "evaluation" and row["return"] >= target:
@@ -98,6 +102,13 @@ def run_cell(agent: str, site: str, seed: int, budget: int, target: float, max_m
         train(benchmark_config(agent, site, seed).replace(episodes=budget), run_dir, progress=False, callback=stop)
     runs.write_atomic(run_dir / "done.json", json.dumps(reason) + "\n")
     return run_dir
+
+
+def cut_at(curve: pd.DataFrame, target: float) -> pd.DataFrame:
+    """The curve up to its first evaluation at ``target``: where the benchmark stops a run (an evaluation comes
+    back a few seasons after it was asked for, and the run stops then)."""
+    reached = curve.index[curve["return"] >= target]
+    return curve.loc[: reached[0]] if len(reached) else curve
 
 
 def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
@@ -124,9 +135,8 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
     if curve.empty:
         raise SystemExit(f"{table} has no greedy curve of cell {cell_id}: run `lmag experiment table {grid.name}`")
     reached = curve.index[curve["return"] >= target]
-    if len(reached):  # the benchmark stops a run at its first evaluation at the target
-        curve = curve.loc[: reached[0]]
-    elif cell.config.episodes < budget:
+    curve = cut_at(curve, target)
+    if not len(reached) and cell.config.episodes < budget:
         raise SystemExit(f"cell {cell_id} ran {cell.config.episodes} seasons without reaching {target:.1f}; the "
                          f"benchmark's budget is {budget} seasons")
     curve = curve[curve["seasons"] <= budget]
@@ -222,7 +232,7 @@ def main() -> None:
                     curve = run_curve(run_dir) if runs.is_run_folder(run_dir) else None
                     if curve is None or curve.empty or (curve["curve"] != "greedy").any():
                         continue  # not started, or no greedy evaluation yet
-                    curve = curve.drop(columns="curve")
+                    curve = cut_at(curve.drop(columns="curve"), target)
                 else:
                     curve = committed
                     kept += [f"{site} {agent} seed {seed}"] if chosen else []

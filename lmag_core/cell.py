@@ -65,11 +65,11 @@ def run_cell(cell: Cell, run_dir: str | Path) -> dict:
 
 
 def train_cell(cell: Cell, run_dir: Path) -> dict:
-    """Train (or resume) until the cell's time budget is spent or its episodes are done; writes trained.json."""
+    """Train (or resume) until the cell's seasons are done (or its time cap is spent); writes trained.json."""
     path = run_dir / TRAINED_FILE
     if path.is_file():
         return json.loads(path.read_text())
-    budget_s = 60.0 * cell.minutes
+    budget_s = float("inf") if cell.minutes is None else 60.0 * cell.minutes
     stopped = {"stopped": "episodes"}
 
     def stop(event: str, row: dict) -> bool:  # elapsed_s counts every session of the run

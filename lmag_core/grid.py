@@ -8,9 +8,9 @@ product makes the cells (``[axes]``) and how each cell's agent is evaluated (``[
 
     [training]              # every cell: DQNConfig.for_agent(agent, recipe, **the other keys)
     recipe = "lab"
-    minutes = 20.0          # the cell's time budget (training wall clock, over all sessions)
+    episodes = 500          # the cell's budget in training seasons
+    minutes = 60.0          # optional: a time cap too (training wall clock, over all sessions)
     num_cpus = 1            # Ray CPUs the cell's task asks for (give n_envs)
-    episodes = 100000
     torch_threads = 1
 
     [axes]
@@ -88,8 +88,8 @@ class Cell:
     id: str
     values: dict  # axis -> value name, in axis order
     seed: int
-    config: DQNConfig
-    minutes: float
+    config: DQNConfig  # its episodes: the budget in training seasons
+    minutes: float | None  # a time cap as well (training wall clock), or None
     num_cpus: float
     evaluation: Evaluation
 
@@ -216,10 +216,9 @@ def _cell(grid: str, cell_id: str, values: dict, seed: int, keys: dict, evaluati
     keys = dict(keys)
     try:
         minutes, num_cpus = (keys.pop(k, default) for k, default in (("minutes", None), ("num_cpus", 1)))
-        if minutes is None:
-            raise ConfigError("no time budget: set minutes (a positive number) in [training] or in an axis value")
-        if isinstance(minutes, bool) or not isinstance(minutes, int | float) or minutes <= 0:
-            raise ConfigError(f"minutes (the cell's time budget) must be a positive number, got {minutes!r}")
+        if minutes is not None and (isinstance(minutes, bool) or not isinstance(minutes, int | float)
+                                    or not 0 < minutes < float("inf")):
+            raise ConfigError(f"minutes (the cell's time cap) must be a positive number or left out, got {minutes!r}")
         if isinstance(num_cpus, bool) or not isinstance(num_cpus, int | float) or num_cpus <= 0:
             raise ConfigError(f"num_cpus must be a positive number, got {num_cpus!r}")
         agent, recipe = keys.pop("agent", DQNConfig.agent), keys.pop("recipe", DQNConfig.recipe)
@@ -227,4 +226,5 @@ def _cell(grid: str, cell_id: str, values: dict, seed: int, keys: dict, evaluati
         config = DQNConfig.for_agent(agent, recipe, **keys, seed=seed, extra=extra)
     except ConfigError as err:
         raise ConfigError(f"cell {cell_id}: {err}") from None
-    return Cell(grid, cell_id, values, seed, config, float(minutes), float(num_cpus), evaluation)
+    return Cell(grid, cell_id, values, seed, config, None if minutes is None else float(minutes), float(num_cpus),
+                evaluation)

@@ -248,10 +248,11 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                 bar.set_postfix(ret=f"{row['return']:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
                 stop = _end_of_episode(row, session) or stop
                 if stop or state.episodes_done >= config.episodes:
-                    learn(dqn, replay, config, state, due_from)  # the last step's updates, then the checkpoint
-                    due_from = state.global_step
-                    _finish(session)
-                    return run_dir
+                    break
+            if stop or state.episodes_done >= config.episodes:  # an evaluation back, or a season, said so
+                learn(dqn, replay, config, state, due_from)  # the last step's updates, then the checkpoint
+                _finish(session)
+                return run_dir
             resetting = terminations | truncations
             observations, states = next_observations, next_states
     finally:

@@ -55,7 +55,8 @@ def test_paper_and_ablation_grids_hold_the_papers_cells():
     paper = load_grid("paper_tables")
     assert len(paper.cells) == 2 * 5 * 2
     assert {c.id for c in paper.cells} >= {"florida-1982__RF1__mlp__seed0", "zaragoza-1995__RF5__lm__seed0"}
-    assert {(c.config.agent, c.minutes) for c in paper.cells} == {("mlp", 20.0), ("lm", 60.0)}
+    assert {(c.config.agent, c.config.episodes, c.minutes) for c in paper.cells} == {("mlp", 500, None),
+                                                                                    ("lm", 650, None)}
     assert {c.config.reward for c in paper.cells} == set(PRESETS) and {c.config.recipe for c in paper.cells} == {"lab"}
     ablations = {c.values["variant"]: c.config for c in load_grid("ablations").cells}
     assert set(ablations) == {"lm", "lm-fertilization", "lm-irrigation", "mlp-3layer", "mlp-5layer", "lm-random"}
@@ -97,7 +98,7 @@ rand = { agent = "lm", lm = { encoder = "random-distilbert" } }
     (MINIMAL + "lm = { encodr = 'x' }\n", "unknown LMQNetworkConfig keys: encodr"),
     (MINIMAL + "batch_size = 'abc'\n", "cell seed0: DQNConfig.batch_size must be an integer, got 'abc'"),
     (MINIMAL + "[axes.s]\nx = { seed = 3 }\n", "'seed' is set per cell by the grid's seeds list"),
-    ('description = "d"\n', "no time budget: set minutes"),
+    ('description = "d"\n[training]\nminutes = -1\n', "minutes (the cell's time cap) must be a positive number"),
     (MINIMAL + "[axes]\nflavour = ['a', 'b']\n", "a list of values needs a DQNConfig field as the axis name"),
     (MINIMAL + "[axes.agent]\n'a__b' = { agent = 'mlp' }\n", "cannot be part of a cell id"),
     (MINIMAL + "[evaluation]\nepisods = 2\n", "unknown Evaluation keys: episods"),

@@ -121,7 +121,8 @@ def test_grid_files_load_or_are_refused_naming_the_file(tmp_path_factory, descri
     path.write_text("\n".join(lines))
     grid = outcome(lambda: load_grid(path), str(path))
     if grid is not None:
-        assert grid.cells and all(c.minutes > 0 and math.isfinite(c.minutes) for c in grid.cells)
+        assert grid.cells and all(c.minutes is None or (c.minutes > 0 and math.isfinite(c.minutes))
+                                      for c in grid.cells)
         for cell in grid.cells:
             check_config(cell.config)
 

@@ -145,3 +145,16 @@ def test_frozen_encoder_in_bfloat16_is_close_and_caches_float32():
     assert torch.equal(fast.head_input(ids), b)  # served from the cache: the same features every time
     with pytest.raises(ValueError, match="frozen_dtype"):
         LMQNetworkConfig(frozen_dtype="float16")
+
+
+def test_a_callback_stops_training_on_an_evaluation_that_comes_back_later(tmp_path):
+    seen = []
+
+    def stop_at_first(event, row):
+        seen.append(event)
+        return event == "evaluation"
+
+    run = train(small(episodes=40), tmp_path / "run", progress=False, callback=stop_at_first)
+    done = len(read_log(run))
+    assert seen.count("evaluation") == 1 and done < 40  # stopped soon after, not at the season budget
+    assert checkpoint_dir(run, "latest").name.endswith(f"ep{done:06d}")  # and checkpointed where it stopped
