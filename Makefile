@@ -52,6 +52,7 @@ demo: setup
 bench: setup
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/lm_update.py
+	$(PY) benchmarks/train_throughput.py
 
 # JupyterLab in headless Chromium (Debian's package; Playwright never downloads a browser).
 test-browser: setup
