@@ -50,11 +50,14 @@ def test_two_shipped_lm_policies_share_the_frozen_encoder_and_give_their_own_q_v
     assert not np.allclose(alone[NAMES[0]], alone[NAMES[1]])  # two different heads: the check can fail
 
 
+# VmHWM: this process's own peak. getrusage's ru_maxrss would not do: Linux keeps it across fork and exec, so
+# it starts at the size of the pytest process that started this one (1.5 GB late in the suite)
 RSS_SCRIPT = """
-import resource
+from pathlib import Path
 from lmag_core import shipped
 agents = [shipped.load(name) for name in shipped.names()]
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)
+status = Path("/proc/self/status").read_text().splitlines()
+print(int(next(line for line in status if line.startswith("VmHWM:")).split()[1]) // 1024)
 """
 
 
