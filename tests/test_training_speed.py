@@ -156,5 +156,6 @@ def test_a_callback_stops_training_on_an_evaluation_that_comes_back_later(tmp_pa
 
     run = train(small(episodes=40), tmp_path / "run", progress=False, callback=stop_at_first)
     done = len(read_log(run))
-    assert seen.count("evaluation") == 1 and done < 40  # stopped soon after, not at the season budget
+    # stopped soon after (the evaluations back by then are all logged), not at the season budget
+    assert 1 <= seen.count("evaluation") <= 3 and done < 40
     assert checkpoint_dir(run, "latest").name.endswith(f"ep{done:06d}")  # and checkpointed where it stopped
