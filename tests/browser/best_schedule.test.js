@@ -4,9 +4,8 @@
 'use strict';
 
 const fs = require('fs');
-const os = require('os');
 const path = require('path');
-const { chromium } = require('playwright-core');
+const { launch, run, saveFailure } = require('./chromium');
 
 const [labUrl, screenshot, token] = process.argv.slice(2);
 const NOTEBOOK = '01_reward_weights.ipynb';
@@ -27,18 +26,8 @@ async function waitForTimeline(page, reward) {
 }
 
 async function main() {
-  const profile = fs.mkdtempSync(path.join(os.tmpdir(), 'lmag-chromium-'));
-  const context = await chromium.launchPersistentContext(profile, {
-    executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-    headless: true,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-      '--disable-background-networking', '--disable-component-update', '--disable-sync'],
-    viewport: { width: 1400, height: 1000 },
-  });
-  const page = context.pages()[0] || (await context.newPage());
+  const { page, close } = await launch(TIMEOUT_MS, log);
   try {
-    page.setDefaultTimeout(TIMEOUT_MS);
-    page.on('pageerror', (err) => log(`page error: ${err.message}`));
     log(`opening ${NOTEBOOK}`);
     await page.goto(`${labUrl}/lab/tree/${NOTEBOOK}?token=${token}`, { waitUntil: 'domcontentloaded' });
     // The lab restores the stepper test's tab too: wait until this notebook is the current one, kernel idle.
@@ -71,22 +60,13 @@ async function main() {
     await page.screenshot({ path: screenshot });
     log(`screenshot: ${screenshot}`);
   } catch (err) {
-    try {
-      const failure = screenshot.replace(/\.png$/, '-failure.png');
-      await page.screenshot({ path: failure, fullPage: true });
-      log(`failure screenshot: ${failure}`);
+    await saveFailure(page, screenshot, log, async () => {
       log(`status: ${JSON.stringify(await page.locator('.lmag-best-schedule-status').allTextContents())}`);
-    } catch (inner) {
-      log(`could not collect failure details: ${inner}`);
-    }
+    });
     throw err;
   } finally {
-    await context.close();
-    fs.rmSync(profile, { recursive: true, force: true });
+    await close();
   }
 }
 
-main().then(() => log('PASS'), (err) => {
-  console.error(`[browser] FAIL: ${err && err.stack ? err.stack : err}`);
-  process.exit(1);
-});
+run(main, log);
