@@ -53,8 +53,9 @@ def test_tiny_grid_expands_into_its_cells_with_the_recipe_under_the_overrides():
 
 def test_paper_and_ablation_grids_hold_the_papers_cells():
     paper = load_grid("paper_tables")
-    assert len(paper.cells) == 2 * 5 * 2
-    assert {c.id for c in paper.cells} >= {"florida-1982__RF1__mlp__seed0", "zaragoza-1995__RF5__lm__seed0"}
+    assert len(paper.cells) == 2 * 5 * 2 * 5  # sites x rewards x agents x held-out seeds
+    assert paper.seeds == (10, 11, 12, 13, 14)
+    assert {c.id for c in paper.cells} >= {"florida-1982__RF1__mlp__seed10", "zaragoza-1995__RF5__lm__seed14"}
     assert {(c.config.agent, c.config.episodes, c.minutes) for c in paper.cells} == {("mlp", 500, None),
                                                                                     ("lm", 650, None)}
     assert {c.config.reward for c in paper.cells} == set(PRESETS) and {c.config.recipe for c in paper.cells} == {"lab"}

@@ -80,7 +80,8 @@ def test_beside_paper_groups_the_papers_rows_and_ours_by_reward(tmp_path):
     assert len(beside_paper("florida-1982", ours, experiment)) == 11 + 2  # pending cells are not shown
 
     # a done cell (its metrics as the grid's table writes them) joins its reward's group, after the paper's rows
-    done = (experiment["site"] == "florida-1982") & (experiment["reward"] == "RF2") & (experiment["agent"] == "mlp")
+    done = ((experiment["site"] == "florida-1982") & (experiment["reward"] == "RF2") & (experiment["agent"] == "mlp")
+            & experiment["cell"].str.endswith("__seed10"))
     experiment.loc[done, ["state", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS]] = \
         ["done", 200.0, 300.0, 11000.0, 1200.0, 1500.0, 1300.0, 1000.0, 900.0]
     table = beside_paper("florida-1982", ours, experiment)
