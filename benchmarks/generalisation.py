@@ -27,20 +27,22 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from lmag_core import runs, shipped
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.catalog import load_policy
-from lmag_core.dssat.sites import get_site
-from lmag_core.evaluation import evaluate, one_torch_thread, to_markdown
+from lmag_core.agents.policy import one_torch_thread
+from lmag_core.env.sites import get_site
+from lmag_core.evaluation import evaluate
+from lmag_core.policies import shipped
+from lmag_core.policies.catalog import load_policy
+from lmag_core.report import short_commit, to_markdown
 from lmag_core.results import GENERALISATION_METRICS, generalisation_summary
-from lmag_core.training import train
+from lmag_core.training import runs
+from lmag_core.training.loop import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "generalisation"
@@ -200,8 +202,7 @@ def main() -> None:
         columns = ["policy", "weather", "year", "seed", "return", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
                    "leaching_kg_ha"]
         seasons[columns].to_csv(RESULTS / "seasons.csv", index=False)
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=ROOT).stdout.strip()
+        commit = short_commit()
         meta = {"command": "python benchmarks/generalisation.py" + (f" --seasons {args.seasons}"
                                                                     if args.seasons != 150 else ""),
                 "commit": commit, "seasons": len(seasons), "evaluation_minutes": round((time.time() - started) / 60, 1),

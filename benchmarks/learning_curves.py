@@ -40,15 +40,15 @@ from pathlib import Path
 
 import pandas as pd
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.baselines import make_baseline
-from lmag_core.dssat.sites import get_site
+from lmag_core.env.baselines import make_baseline
+from lmag_core.env.sites import get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.grid import load_grid
+from lmag_core.grid.spec import load_grid
 from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
-from lmag_core.training import train
+from lmag_core.training import runs
+from lmag_core.training.loop import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "learning_curves"

@@ -1,4 +1,4 @@
-"""The live best schedule (``lmag_core.best_schedule``) against a cold 1,000-evaluation search, same weights.
+"""The live best schedule (``lmag_core.policies.best_schedule``) against a cold 1,000-evaluation search, same weights.
 
 Seeded random reward weights on florida-1982 and zaragoza-1995. Two phases, so that the untimed part can run
 any time and the timed part alone:
@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lmag_core.best_schedule import clear_cache, find_best_schedule
-from lmag_core.schedule_search import code_commit, optimise
+from lmag_core.policies.best_schedule import clear_cache, find_best_schedule
+from lmag_core.policies.schedule_search import optimise
+from lmag_core.report import full_commit
 
 SITES = ("florida-1982", "zaragoza-1995")
 # the weights' ranges: around the presets' prices (rewards.PRESETS), w1 high enough for a season to pay
@@ -62,7 +63,7 @@ def cold_phase(args) -> None:
                                  "cold_s": round(time.perf_counter() - started, 1),
                                  "cold_evaluations": found.schedule.search.evaluations,
                                  "schedule": found.schedule.describe()}
-        done["commit"] = code_commit()
+        done["commit"] = full_commit()
         tmp = COLD_FILE.with_suffix(".tmp")
         tmp.write_text(json.dumps(done, indent=1) + "\n")
         os.replace(tmp, COLD_FILE)
@@ -102,7 +103,7 @@ def live_phase(args) -> list[dict]:
     median = statistics.median(float("inf") if s == "" else s for s in reached)
     worst = min(r["ratio"] for r in rows)
     print(f"wrote {out}: {len(rows)} searches; median {median:.1f} s to 98 % of cold (target <= 30), "
-          f"worst ratio {worst:.3f} (target >= {FLOOR}); commit {code_commit()}")
+          f"worst ratio {worst:.3f} (target >= {FLOOR}); commit {full_commit()}")
     return rows
 
 

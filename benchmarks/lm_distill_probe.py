@@ -25,11 +25,11 @@ import time
 import numpy as np
 import torch
 
-from lmag_core import runs
 from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
 from lmag_core.agents.policy import Agent, LMAgent, MLPAgent
 from lmag_core.evaluation import evaluate
 from lmag_core.text.tokens import default_token_table
+from lmag_core.training import runs
 from lmag_core.variables import NORMALISED_MAX
 
 ADVANTAGE_WEIGHT = 100.0  # a day's actions differ by ~0.01-0.05 (k$/ha) against a value of ~1.4

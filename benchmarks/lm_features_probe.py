@@ -17,9 +17,9 @@ import os
 import numpy as np
 import torch
 
-from lmag_core import runs
 from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
 from lmag_core.text.tokens import default_token_table
+from lmag_core.training import runs
 from lmag_core.variables import flat_names
 
 

@@ -27,12 +27,12 @@ import numpy as np
 import torch
 from lm_distill_probe import QuantisedMLPAgent, season_return
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
 from lmag_core.agents.policy import LMAgent
 from lmag_core.agents.replay import ReplaySamples
 from lmag_core.text.tokens import default_token_table
+from lmag_core.training import runs
 from lmag_core.variables import NORMALISED_MAX
 
 BATCH = 128  # the lab recipe's batch

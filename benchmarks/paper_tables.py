@@ -32,6 +32,7 @@ import shlex
 import sys
 import time
 
+from lmag_core.report import short_commit
 from lmag_core.results import (
     PAPER_TABLE,
     TABLES,
@@ -41,7 +42,6 @@ from lmag_core.results import (
     write_ablation_tables,
     write_policy_table,
 )
-from lmag_core.shipping import checkout_commit
 
 SEED = 0  # the seasons' seed (the fixed weather does not draw on it; recorded so a rerun is the same)
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sites", nargs="+", default=list(PAPER_TABLE), help="case studies (default: both)")
     args = parser.parse_args(argv)
-    commit = checkout_commit() or "unknown (not a git checkout)"  # git rev-parse --short HEAD
+    commit = short_commit()
     command = "python benchmarks/paper_tables.py" + "".join(f" {shlex.quote(a)}" for a in (argv or sys.argv[1:]))
     for site in args.sites:
         start = time.perf_counter()

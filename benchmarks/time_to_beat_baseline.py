@@ -16,9 +16,9 @@ import json
 import time
 
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.baselines import make_baseline
+from lmag_core.env.baselines import make_baseline
 from lmag_core.evaluation import evaluate
-from lmag_core.training import EVAL_LOG, read_log, train
+from lmag_core.training.loop import EVAL_LOG, read_log, train
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
 
     target = args.target
     if target is None:
-        from lmag_core.dssat.sites import get_site
+        from lmag_core.env.sites import get_site
 
         name = args.baseline or get_site(args.site).baseline
         target = float(evaluate(make_baseline(name), site=args.site, reward=args.reward).summary.loc["mean", "return"])

@@ -51,7 +51,7 @@ sys.path.insert(0, os.path.join(root, "benchmarks"))
 import lmag_core
 assert os.path.realpath(lmag_core.__file__).startswith(os.path.realpath(root)), lmag_core.__file__
 from learning_curves import benchmark_config
-from lmag_core.training import train
+from lmag_core.training.loop import train
 config = benchmark_config(agent, site, seed)
 config = config.replace(episodes=config.demo_seasons + seasons)
 def cpu():
@@ -117,7 +117,7 @@ class Sampler(threading.Thread):
                 if pid not in self.kind:
                     comm = table[pid][1]
                     self.kind[pid] = ("dssat" if comm.startswith("dscsm") else
-                                      "evaluator" if "lmag_core.evaluator" in cmdline(pid) else "env")
+                                      "evaluator" if "lmag_core.training.evaluator" in cmdline(pid) else "env")
                 self.series.setdefault(pid, []).append((now, table[pid][2]))
             self.stopped.wait(self.every_s)
 

@@ -1,6 +1,6 @@
 """BestScheduleAction: "what is best for these weights?" answered live, beside the reward widget.
 
-*Best schedule for these weights* runs :func:`lmag_core.best_schedule.find_best_schedule` for the reward
+*Best schedule for these weights* runs :func:`lmag_core.policies.best_schedule.find_best_schedule` for the reward
 widget's current weights in a background thread (the kernel stays usable), with a progress bar (seconds of the
 budget, evaluations, best return so far) and *Cancel* (the best found so far is kept). The schedule found is
 drawn as a timeline (N doses and irrigation amounts by day after planting) and joins the comparison table as a
@@ -25,10 +25,10 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from lmag_core import LmagError
-from lmag_core.best_schedule import LiveResult, cache_key, find_best_schedule
+from lmag_core.env.rewards import as_weights
 from lmag_core.errors import ConfigError
-from lmag_core.rewards import as_weights
-from lmag_core.schedule import Schedule, SchedulePolicy
+from lmag_core.policies.best_schedule import LiveResult, cache_key, find_best_schedule
+from lmag_core.policies.schedule import Schedule, SchedulePolicy
 from lmag_core.season import score_policies
 
 from .reward_weights import RewardWeightsWidget

@@ -14,8 +14,8 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS, decode
-from lmag_core.rewards import PRESETS
+from lmag_core.env.actions import IRRIGATION_LEVELS, N_LEVELS, decode
+from lmag_core.env.rewards import PRESETS
 
 N_LABELS = [f"N {n:g}" for n in N_LEVELS]
 W_LABELS = [f"W {w:g}" for w in IRRIGATION_LEVELS]
@@ -74,7 +74,7 @@ class _null:
 
 def action_cell(action: int) -> tuple[int, int]:
     """(row, column) of a discrete action in the Q grid: the indices of its N and irrigation levels."""
-    n_kg_ha, irrigation_mm = decode(action)  # the action layout is lmag_core.actions'
+    n_kg_ha, irrigation_mm = decode(action)  # the action layout is lmag_core.env.actions'
     return N_LEVELS.index(n_kg_ha), IRRIGATION_LEVELS.index(irrigation_mm)
 
 
@@ -135,7 +135,7 @@ def update_q_heatmap(fig: go.Figure, q_values: Sequence[float] | None, taken_act
             fig.data[2].x, fig.data[2].y = [j], [i]
 
 
-# The fields of lmag_core.training's episodes.jsonl that the training panels plot: x, then one per panel.
+# The fields of lmag_core.training.loop's episodes.jsonl that the training panels plot: x, then one per panel.
 TRAINING_COLUMNS = ("episode", "return", "epsilon", "yield_kg_ha")
 
 

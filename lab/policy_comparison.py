@@ -1,7 +1,7 @@
 """PolicyComparison: the paper's table (N, irrigation, yield, RF1–RF5) for chosen policies, with a bar chart.
 
 Scores come from ``lmag_core.season.score_policies`` (whole greedy seasons run by ``lmag_core.evaluation``,
-mean over the episodes); the columns and their headers are ``lmag_core.evaluation.METRICS`` and
+mean over the episodes); the columns and their headers are ``lmag_core.env.play.METRICS`` and
 ``METRIC_LABELS``. ``on_run()`` computes; ``table`` holds the result.
 """
 
@@ -16,9 +16,9 @@ import pandas as pd
 
 from lmag_core import LmagError, available_baselines, available_sites, get_site
 from lmag_core.arguments import choice, integer, shown
+from lmag_core.env.play import LOWER_IS_BETTER, METRIC_LABELS, METRICS
+from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError
-from lmag_core.evaluation import LOWER_IS_BETTER, METRIC_LABELS, METRICS
-from lmag_core.rewards import PRESETS
 from lmag_core.season import score_policies
 
 from . import plots
@@ -49,7 +49,7 @@ def styled(table: pd.DataFrame) -> str:
 class PolicyComparison:
     """Choose policies, a site and seeds; Run scores them; a dropdown picks the charted column.
 
-    ``agents`` adds trained agents (label → anything ``lmag_core.catalog.load_policy`` accepts) to the baselines.
+    ``agents`` adds trained agents (label → anything ``lmag_core.policies.catalog.load_policy`` accepts) to the baselines.
     """
 
     def __init__(self, site: str = "florida", agents: Mapping[str, Any] | None = None,

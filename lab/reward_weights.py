@@ -2,7 +2,7 @@
 
 A preset dropdown (RF1–RF5, or custom), four sliders and a text box for typed weights. The equation is
 shown with the current numbers. Typed weights (3 or 4 numbers separated by commas, semicolons or spaces, or a
-preset name) are read by ``lmag_core.rewards.as_weights``; what it refuses (not numbers, not finite, negative,
+preset name) are read by ``lmag_core.env.rewards.as_weights``; what it refuses (not numbers, not finite, negative,
 too few) is shown with its message and leaves the weights unchanged.
 """
 
@@ -15,7 +15,7 @@ from collections.abc import Callable
 import ipywidgets as W
 
 from lmag_core import PRESETS, InvalidWeightsError, RewardWeights, as_weights
-from lmag_core.rewards import PRESET_DESCRIPTIONS
+from lmag_core.env.rewards import PRESET_DESCRIPTIONS
 
 CUSTOM = "custom"
 # name, meaning, slider max, step

@@ -1,7 +1,7 @@
 """SeasonStepper: walk through one maize season day by day and see what the agent sees and decides.
 
 Controls: site, weather, seed and policy (any agent passed in ``agents``, or a name from
-``lmag_core.catalog.policy_names()``: the baselines and manual); buttons
+``lmag_core.policies.catalog.policy_names()``: the baselines and manual); buttons
 Step, Step 7 days, Run to harvest and Reset; a day slider to look back over the season so far; N and
 irrigation dropdowns to override the policy for the day.
 
@@ -11,7 +11,7 @@ action taken (○) when the policy has Q-values; the action; growth plots; the r
 chosen in the embedded RewardWeightsWidget.
 
 All stepping is done by :class:`lmag_core.season.Season`, which loads each policy with
-``lmag_core.catalog.load_policy``; handlers are plain methods (``on_step``,
+``lmag_core.policies.catalog.load_policy``; handlers are plain methods (``on_step``,
 ``on_step_week``, ``on_run``, ``on_reset``, ``on_view_day``) so tests and notebooks can drive the widget.
 """
 
@@ -25,12 +25,12 @@ import ipywidgets as W
 import numpy as np
 
 from lmag_core import LmagError, available_sites, get_site, variable
-from lmag_core.actions import IRRIGATION_LEVELS, N_LEVELS
 from lmag_core.arguments import choice, integer, shown
-from lmag_core.catalog import load_policy, policy_names
+from lmag_core.env.actions import IRRIGATION_LEVELS, N_LEVELS
+from lmag_core.env.policy import MANUAL, Decision
+from lmag_core.env.rewards import PRESET_DESCRIPTIONS, PRESETS
 from lmag_core.errors import ConfigError
-from lmag_core.policy import MANUAL, Decision
-from lmag_core.rewards import PRESET_DESCRIPTIONS, PRESETS
+from lmag_core.policies.catalog import load_policy, policy_names
 from lmag_core.season import Season
 from lmag_core.variables import STATE_VARIABLES, scalar
 
@@ -52,7 +52,7 @@ def _text_module():
 class SeasonStepper:
     """A day-by-day season viewer; see the module docstring.
 
-    ``agents`` maps a label to a policy (anything ``lmag_core.catalog.load_policy`` accepts: a policy object,
+    ``agents`` maps a label to a policy (anything ``lmag_core.policies.catalog.load_policy`` accepts: a policy object,
     an agent or run folder); ``policy`` picks the initial one by label or policy name.
     """
 

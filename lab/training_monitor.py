@@ -1,8 +1,8 @@
 """TrainingMonitor: the cumulative reward per episode (the paper's Figure 2), ε and yield, live from a run's log.
 
 The monitor reads a run's ``episodes.jsonl`` and ``evaluations.jsonl`` (its greedy returns) with
-``lmag_core.runs.read_log`` (complete lines only, so a line being written is skipped) and redraws whenever they
-grow; ``references`` (e.g. ``lmag_core.best_schedule.training_references``: the site's baseline and best
+``lmag_core.training.runs.read_log`` (complete lines only, so a line being written is skipped) and redraws whenever they
+grow; ``references`` (e.g. ``lmag_core.policies.best_schedule.training_references``: the site's baseline and best
 schedule) are drawn as lines on the return panel, so a class sees the greedy curve cross them. Start runs training in a background thread, so the
 kernel stays free; Stop asks the run to stop; Open shows the log of an existing run.
 
@@ -25,8 +25,8 @@ from typing import Any
 import ipywidgets as W
 import pandas as pd
 
-from lmag_core import runs
 from lmag_core.errors import ConfigError
+from lmag_core.training import runs
 
 from . import plots
 
@@ -128,7 +128,7 @@ class TrainingMonitor:
         if references is not None and not (isinstance(references, dict) and all(
                 isinstance(v, int | float) and not isinstance(v, bool) for v in references.values())):
             raise ConfigError(f"references={references!r} must be a dict of label: return, e.g. "
-                              "lmag_core.best_schedule.training_references(site, reward), or None")
+                              "lmag_core.policies.best_schedule.training_references(site, reward), or None")
         self.references = dict(references or {})
         self.log_path: Path | None = Path(run) if run else None
         self.log = _log_frame(self.log_path)

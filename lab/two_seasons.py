@@ -1,6 +1,6 @@
 """Two seasons side by side: what did one policy do differently from another, and what did it gain?
 
-:func:`compare_seasons` plays two policies (anything ``lmag_core.catalog.load_policy`` accepts: a baseline, a
+:func:`compare_seasons` plays two policies (anything ``lmag_core.policies.catalog.load_policy`` accepts: a baseline, a
 shipped policy, a run folder, a schedule) through the same season (site, weather, seed) with
 ``lmag_core.season.Season``, and :func:`two_seasons_figure` draws them by day after planting: N and irrigation
 events, LAI, grain, soil water, and the cumulative reward under the chosen weights.
@@ -16,8 +16,8 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
+from lmag_core.env.rewards import as_weights
 from lmag_core.errors import ConfigError
-from lmag_core.rewards import as_weights
 from lmag_core.season import Season
 
 COLOURS = ("#1f77b4", "#ff7f0e")

@@ -6,11 +6,12 @@ the state-to-text encoders and Q-networks.
 
 from gymnasium.envs.registration import register
 
-from .actions import N_ACTIONS, decode, encode
-from .baselines import BASELINES, available_baselines, make_baseline
-from .dssat.sites import available_sites, get_site
-from .env import DSSATMaizeEnv
-from .errors import (
+from lmag_core.env.actions import N_ACTIONS, decode, encode
+from lmag_core.env.baselines import BASELINES, available_baselines, make_baseline
+from lmag_core.env.maize import DSSATMaizeEnv
+from lmag_core.env.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.env.sites import available_sites, get_site
+from lmag_core.errors import (
     ConfigError,
     DataFileError,
     DataFileNotFoundError,
@@ -24,14 +25,13 @@ from .errors import (
     SeasonNotMaturedWarning,
     UnknownSiteError,
 )
-from .rewards import PRESETS, RewardWeights, as_weights
-from .variables import STATE_VARIABLES, VARIABLES, flat_names, variable
+from lmag_core.variables import STATE_VARIABLES, VARIABLES, flat_names, variable
 
 __version__ = "0.1.0"
 
 # order_enforce off: the environment itself refuses a step before reset, with a SeasonStateError (an LmagError);
 # make_env, not the class: see its docstring
-register(id="lmag/DSSATMaize-v0", entry_point="lmag_core.env:make_env", order_enforce=False)
+register(id="lmag/DSSATMaize-v0", entry_point="lmag_core.env.maize:make_env", order_enforce=False)
 
 __all__ = [
     "BASELINES", "N_ACTIONS", "PRESETS", "STATE_VARIABLES", "VARIABLES",

@@ -10,7 +10,7 @@ import numbers
 from collections.abc import Iterable
 from typing import Any
 
-from .errors import ConfigError
+from lmag_core.errors import ConfigError
 
 
 def shown(value: Any) -> str:

@@ -42,7 +42,7 @@ class _UsageError(Exception):
 
 
 def _check_site(site: str, weather: str | None) -> None:
-    from lmag_core.dssat.sites import available_sites, get_site
+    from lmag_core.env.sites import available_sites, get_site
 
     try:
         spec = get_site(site)
@@ -53,7 +53,7 @@ def _check_site(site: str, weather: str | None) -> None:
 
 
 def _check_reward(reward: str) -> str:
-    from lmag_core.rewards import as_weights
+    from lmag_core.env.rewards import as_weights
 
     try:
         as_weights(reward)
@@ -94,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     from lmag_core.agents.dqn import AGENTS, ENV_MODES, DQNConfig
     from lmag_core.agents.lm_qnetwork import MODES
     from lmag_core.agents.recipes import RECIPES
-    from lmag_core.evaluation import DISTRIBUTIONS
-    from lmag_core.runs import POINTERS
+    from lmag_core.env.play import DISTRIBUTIONS
+    from lmag_core.training.runs import POINTERS
 
     defaults = DQNConfig()
     parser = argparse.ArgumentParser(
@@ -149,17 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("data", help="DSSAT data management")
     d.add_argument("action", choices=["download"], help="download: fetch DSSAT's public data")
 
-    from lmag_core.schedule_search import add_optimise_parser
+    from lmag_core.policies.schedule_search import add_optimise_parser
 
-    add_optimise_parser(sub)  # handler: lmag_core.schedule_search.optimise_command
+    add_optimise_parser(sub)  # handler: lmag_core.policies.schedule_search.optimise_command
 
-    from lmag_core.experiments import add_experiment_parser
+    from lmag_core.grid.runner import add_experiment_parser
 
-    add_experiment_parser(sub)  # handler: lmag_core.experiments.experiment_command
+    add_experiment_parser(sub)  # handler: lmag_core.grid.runner.experiment_command
 
-    from lmag_core.shipping import add_parser as add_ship_parser
+    from lmag_core.policies.shipping import add_parser as add_ship_parser
 
-    add_ship_parser(sub)  # handler: lmag_core.shipping.ship_command
+    add_ship_parser(sub)  # handler: lmag_core.policies.shipping.ship_command
     return parser
 
 
@@ -174,10 +174,10 @@ def _add_eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def _train(args) -> int:
-    from lmag_core import runs
     from lmag_core.agents.dqn import DQNConfig
     from lmag_core.errors import ConfigError
-    from lmag_core.training import train
+    from lmag_core.training import runs
+    from lmag_core.training.loop import train
 
     if args.resume:
         return _resume(args)
@@ -233,10 +233,10 @@ def _resume(args) -> int:
     """``train --resume RUN``: the run's own settings; flags that would change them are refused."""
     import copy
 
-    from lmag_core import runs
     from lmag_core.agents.dqn import DQNConfig
     from lmag_core.errors import ConfigError
-    from lmag_core.training import read_config, train
+    from lmag_core.training import runs
+    from lmag_core.training.loop import read_config, train
 
     if not runs.is_run_folder(args.resume):
         raise _UsageError(f"{args.resume} is not a run folder (no {runs.CONFIG_FILE})")
@@ -298,12 +298,15 @@ def _write(result_table, args, markdown: str, frame=None) -> None:
 
 
 def _evaluate(args) -> int:
-    from lmag_core import runs, shipped
-    from lmag_core.baselines import BASELINES
-    from lmag_core.catalog import load_policy
-    from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study, one_torch_thread, to_markdown
-    from lmag_core.schedule import is_schedule_spec, load_schedule
-    from lmag_core.training import read_config
+    from lmag_core.agents.policy import one_torch_thread
+    from lmag_core.env.baselines import BASELINES
+    from lmag_core.evaluation import TABLE6_NOISE, evaluate, noise_study
+    from lmag_core.policies import shipped
+    from lmag_core.policies.catalog import load_policy
+    from lmag_core.policies.schedule import is_schedule_spec, load_schedule
+    from lmag_core.report import to_markdown
+    from lmag_core.training import runs
+    from lmag_core.training.loop import read_config
 
     _check_out(args.out)
     if args.noise and args.noise != "table6":
@@ -341,21 +344,22 @@ def _evaluate(args) -> int:
 
 def _noise_header(args, name: str) -> str:
     """What made a noise table, above it in its Markdown (the command, the commit, the seasons behind each row)."""
-    from lmag_core.shipping import checkout_commit
+    from lmag_core.report import short_commit
 
     options = [("--policy", args.policy), ("--site", args.site), ("--weather", args.weather),
                ("--noise", args.noise), ("--episodes", args.episodes), ("--seed", args.seed),
                ("--reward", args.reward), ("--distribution", args.distribution)]
     command = "lmag evaluate" + "".join(f" {flag} {shlex.quote(str(v))}" for flag, v in options if v is not None)
     return (f"# Table 6, measurement noise: {name}\n\n- command: `{command}`\n- commit: "
-            f"{checkout_commit() or 'unknown'}\n- date: {dt.date.today().isoformat()}\n- each row: {args.episodes} "
+            f"{short_commit()}\n- date: {dt.date.today().isoformat()}\n- each row: {args.episodes} "
             f"greedy season(s) from seed {args.seed}, {args.distribution} noise on what the agent observes; "
             "`decrease_pct` against the row without noise\n\n")
 
 
 def _baseline(args) -> int:
-    from lmag_core.baselines import available_baselines, make_baseline
-    from lmag_core.evaluation import compare, evaluate, to_markdown
+    from lmag_core.env.baselines import available_baselines, make_baseline
+    from lmag_core.evaluation import compare, evaluate
+    from lmag_core.report import to_markdown
 
     _check_out(args.out)
     site = args.site or "florida-1982"
@@ -371,26 +375,26 @@ def _baseline(args) -> int:
 
 
 def _data(args) -> int:
-    from lmag_core import data
+    from lmag_core.dssat import data
 
     data.download()
     return 0
 
 
 def _optimise(args) -> int:
-    from lmag_core.schedule_search import optimise_command
+    from lmag_core.policies.schedule_search import optimise_command
 
     return optimise_command(args)
 
 
 def _experiment(args) -> int:
-    from lmag_core.experiments import experiment_command
+    from lmag_core.grid.runner import experiment_command
 
     return experiment_command(args)
 
 
 def _ship(args) -> int:
-    from lmag_core.shipping import ship_command
+    from lmag_core.policies.shipping import ship_command
 
     return ship_command(args)
 
@@ -401,7 +405,7 @@ COMMANDS = {"train": _train, "evaluate": _evaluate, "baseline": _baseline, "opti
 
 def main(argv: list[str] | None = None) -> int:
     from lmag_core.errors import ConfigError
-    from lmag_core.runs import RunWarning
+    from lmag_core.training.runs import RunWarning
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -17,8 +17,10 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
-from .arguments import shown as _shown
-from .errors import ConfigError
+from lmag_core.arguments import shown as _shown
+from lmag_core.errors import ConfigError
+
+AGENT_FILE = "agent.json"  # a saved agent's config (Agent.save_pretrained); it marks an agent folder
 
 
 def _check(owner: str, name: str, hint: Any, value: Any) -> Any:

@@ -5,11 +5,11 @@
 
 from __future__ import annotations
 
-from .actions import IRRIGATION_LEVELS, N_LEVELS
-from .baselines import BASELINES
-from .dssat.sites import available_sites, get_site
-from .rewards import PRESET_DESCRIPTIONS, PRESETS
-from .variables import NORMALISED_MAX, fmt_number, observation_table
+from lmag_core.env.actions import IRRIGATION_LEVELS, N_LEVELS
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.rewards import PRESET_DESCRIPTIONS, PRESETS
+from lmag_core.env.sites import available_sites, get_site
+from lmag_core.variables import NORMALISED_MAX, fmt_number, observation_table
 
 
 def action_table() -> str:

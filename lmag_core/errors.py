@@ -1,5 +1,9 @@
 """Exception hierarchy: every error names what is wrong and what to do about it."""
 
+from __future__ import annotations
+
+from pathlib import Path
+
 
 class LmagError(Exception):
     """Base class of all lmag errors."""
@@ -84,3 +88,23 @@ class InvalidPolicyError(LmagError, TypeError):
 
 class NoCheckpointError(LmagError, FileNotFoundError):
     """A run folder without the checkpoint asked for (no pointer yet: no season finished)."""
+
+
+class RunFileError(LmagError):
+    """A run or agent file that is missing, damaged or not this run's: the message names it and what to do."""
+
+    def __init__(self, path: str | Path, problem: str, todo: str = "") -> None:
+        self.path, self.problem, self.todo = Path(path), problem, todo
+        super().__init__(f"{path}: {problem}" + (f"; {todo}" if todo else ""))
+
+    def with_todo(self, todo: str) -> RunFileError:
+        """The same error with another piece of advice."""
+        return RunFileError(self.path, self.problem, todo)
+
+
+def damaged(path: str | Path, err: BaseException, todo: str = "") -> RunFileError:
+    """The RunFileError of a file that could not be read (``err``: what the reader raised)."""
+    if isinstance(err, FileNotFoundError):
+        return RunFileError(path, "missing", todo)
+    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    return RunFileError(path, f"damaged or not the expected file ({type(err).__name__}: {text[:200]})", todo)

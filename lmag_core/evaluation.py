@@ -1,70 +1,21 @@
-"""Evaluate policies on DSSAT: the paper's Tables 2/3 (inputs, yield, RF1-RF5) and Table 6 (measurement noise).
+"""Evaluate policies by name on DSSAT: the paper's Tables 2/3 (inputs, yield, RF1-RF5) and Table 6 (noise).
 
-``evaluate(policy, site=..., episodes=n, seed=...)`` runs ``n`` seasons greedily and returns an
-:class:`EvaluationResult`: one row per season and a summary (mean and std) of N input (kg/ha),
-irrigation (mm), grain yield (kg/ha), nitrate leaching (kg N/ha) and the season's cumulative reward under
-each preset RF1-RF5 (and under ``reward``, as ``return``, when given).
-
-A policy is any :class:`~lmag_core.policy.Policy` (``reset()``, ``decide(obs) -> Decision``), or what
-:func:`~lmag_core.catalog.load_policy` accepts (a baseline name, an agent or run folder). Each season's
-totals come from :class:`~lmag_core.totals.SeasonTotals`, fed by the environment's ``info``.
-
-Measurement noise (Table 6) perturbs what the policy *observes*, never the simulation: an
-:class:`ObservationNoise` wrapper adds noise to the observation dict each day, while rewards, yield and
-leaching come from the noise-free simulation (``info``). A noise setting is data, ``{variable: {kind: scale}}``:
-
-* ``{"absolute": a}``: x + a·u (soil water ±0.02 cm³/cm³, temperature ±1 °C);
-* ``{"relative": a}``: x·(1 + a·u) (solar radiation ±2 %, LAI ±10 %, rainfall at 90 % accuracy = ±10 %).
-
-u is drawn independently per value and day, uniform on [-1, 1] (default, the table's "±") or standard
-normal (``distribution="gaussian"``, the scale is then one standard deviation). Variables whose schema range
-starts at 0 are kept non-negative. Rainfall is not part of the paper's 'all'-mode state, so rainfall noise
-changes nothing for agents that read only that state (it does for a policy that reads ``rain``).
+``evaluate(policy, site=..., episodes=n, seed=...)`` takes a policy or what
+:func:`~lmag_core.policies.catalog.load_policy` accepts (a baseline name, a shipped policy, an agent or run
+folder) and plays it with :func:`lmag_core.env.play.play`, which returns an
+:class:`~lmag_core.env.play.EvaluationResult`. :func:`noise_study` is Table 6: the return under each
+measurement-noise setting of :data:`TABLE6_NOISE` (the noise model: :mod:`lmag_core.env.play`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Mapping
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from lmag_core.catalog import load_policy
-from lmag_core.errors import ConfigError
-from lmag_core.policy import Policy
-from lmag_core.rewards import PRESETS, as_weights
-from lmag_core.totals import TOTAL_FIELDS, SeasonTotals
-from lmag_core.variables import variable
-
-METRICS = (*TOTAL_FIELDS, *PRESETS)
-METRIC_LABELS = {
-    "n_kg_ha": "N input (kg/ha)", "irrigation_mm": "Irrigation (mm)", "yield_kg_ha": "Yield (kg/ha)",
-    "leaching_kg_ha": "N leaching (kg/ha)", "return": "Return",
-}
-LOWER_IS_BETTER = ("n_kg_ha", "irrigation_mm", "leaching_kg_ha")  # inputs and losses; for the rest, higher
-DISTRIBUTIONS = ("uniform", "gaussian")
-
-# torch sums in another order when its thread count changes: agents act on one thread wherever a result must
-# reproduce (shipped policies' rows, the tables, lmag evaluate)
-ACTING_THREADS = 1
-
-
-@contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Agents act on ``ACTING_THREADS`` torch threads inside; the count before is restored after."""
-    import torch  # here, not at import: evaluating a baseline needs no torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(ACTING_THREADS)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
+from lmag_core.env.play import EvaluationResult, play
+from lmag_core.policies.catalog import load_policy
 
 # The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.
 TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
@@ -85,152 +36,13 @@ TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
 }
 
 
-class ObservationNoise(gym.ObservationWrapper):
-    """Adds measurement noise to the observed variables (``info`` keeps the noise-free quantities)."""
-
-    def __init__(self, env: gym.Env, noise: Mapping[str, Mapping[str, float]], distribution: str = "uniform",
-                 seed: int | None = None) -> None:
-        super().__init__(env)
-        if not isinstance(env.observation_space, gym.spaces.Dict):
-            raise ValueError("ObservationNoise perturbs variables by name: it needs observation='dict'")
-        if distribution not in DISTRIBUTIONS:
-            raise ValueError(f"distribution must be one of {DISTRIBUTIONS}, not {distribution!r}")
-        for name, spec in noise.items():
-            variable(name)  # unknown variables raise
-            if set(spec) - {"absolute", "relative"} or not spec:
-                raise ValueError(f"noise of {name!r} must be {{'absolute': a}} and/or {{'relative': a}}, got {spec}")
-        self.noise = {k: dict(v) for k, v in noise.items()}
-        self.distribution = distribution
-        self.rng = np.random.default_rng(seed)
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.rng = np.random.default_rng([seed, 0x6E6F697365])  # noise stream apart from the env's
-        return super().reset(seed=seed, options=options)
-
-    def _draw(self, shape) -> np.ndarray:
-        if self.distribution == "uniform":
-            return self.rng.uniform(-1.0, 1.0, size=shape)
-        return self.rng.standard_normal(size=shape)
-
-    def observation(self, obs: dict) -> dict:
-        noisy = dict(obs)
-        for name, spec in self.noise.items():
-            x = np.asarray(obs[name], dtype=np.float64)
-            if "relative" in spec:
-                x = x * (1.0 + spec["relative"] * self._draw(x.shape))
-            if "absolute" in spec:
-                x = x + spec["absolute"] * self._draw(x.shape)
-            if variable(name).low == 0:
-                x = np.maximum(x, 0.0)
-            noisy[name] = x.astype(np.float32)
-        return noisy
-
-
-@dataclass
-class EvaluationResult:
-    """Per-season rows and their summary (index 'mean', 'std') for one policy."""
-
-    policy: str
-    episodes: pd.DataFrame
-    summary: pd.DataFrame
-
-    def table_row(self) -> pd.DataFrame:
-        """One row of the paper's Tables 2/3: 'mean ± std' per metric."""
-        cells = {}
-        for col in self.summary.columns:
-            mean, std = self.summary.loc["mean", col], self.summary.loc["std", col]
-            cells[METRIC_LABELS.get(col, col)] = f"{mean:.1f} ± {std:.1f}" if np.isfinite(std) else f"{mean:.1f}"
-        return pd.DataFrame([cells], index=[self.policy])
-
-    def to_csv(self, path: str | Path) -> Path:
-        """Per-season rows to ``path``; the summary beside it as ``<stem>_summary.csv``."""
-        path = Path(path)
-        self.episodes.to_csv(path, index=False)
-        self.summary.to_csv(path.with_name(f"{path.stem}_summary.csv"))
-        return path
-
-    def to_markdown(self) -> str:
-        return to_markdown(self.table_row())
-
-
-def to_markdown(df: pd.DataFrame, index: bool = True) -> str:
-    """A GitHub Markdown table of ``df`` (no tabulate dependency)."""
-    header = ([df.index.name or ""] if index else []) + [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for key, row in df.iterrows():
-        cells = ([str(key)] if index else []) + [_fmt(v) for v in row.tolist()]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float | np.floating):
-        return f"{v:.1f}"
-    return str(v)
-
-
-def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: str = "all",
-                  noise: Mapping | None = None, distribution: str = "uniform", max_episode_steps: int | None = None,
-                  noise_seed: int | None = None, years: list[int] | None = None) -> gym.Env:
-    """The environment a policy is evaluated in (dict actions: a Decision's amounts; optional observation noise)."""
-    from lmag_core.env import DSSATMaizeEnv
-
-    env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format="dict", years=years)
-    if max_episode_steps is not None:
-        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
-    if noise:
-        env = ObservationNoise(env, noise, distribution, seed=noise_seed)
-    return env
-
-
-def play_season(policy: Policy, env: gym.Env, seed: int, reward=None) -> dict:
-    """One season of ``policy`` in ``env``; its totals (and the return under ``reward`` as ``return``)."""
-    obs, info = env.reset(seed=seed)
-    policy.reset()
-    totals = SeasonTotals(extra={"return": reward} if reward is not None else {})
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy.decide(obs).env_action())
-        totals.add(info, terminated)
-        done = terminated or truncated
-    return {"seed": seed, **totals.row()}
-
-
-def check_soil_layers(policy, site: str, n_layers: int) -> None:
-    """An agent reads a fixed number of soil layers: refuse a site with another number, in words."""
-    expected = getattr(policy, "n_layers", None)
-    if expected is not None and expected != n_layers:
-        raise ConfigError(f"{getattr(policy, 'name', 'the agent')} reads a soil of {expected} layers, but site "
-                          f"{site!r} has {n_layers}: evaluate it on a site with {expected} soil layers, "
-                          f"or train an agent on {site}")
-
-
 def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
              reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
              max_episode_steps: int | None = None, name: str | None = None,
              years: list[int] | None = None) -> EvaluationResult:
-    """Run ``episodes`` seasons (seeds ``seed``, ``seed + 1``, ...) and summarise them.
-
-    ``policy`` is a Policy or what ``load_policy`` accepts. ``reward`` (a preset name, weights or
-    'w1,w2,w3,w4') adds a ``return`` column under that reward. ``years``: with ``weather="historical"``,
-    the years a season's weather is drawn from (``[1990]``: that year's weather).
-    """
-    policy = load_policy(policy)
-    weights = as_weights(reward) if reward is not None else None
-    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed, years=years)
-    try:
-        check_soil_layers(policy, site, env.unwrapped.n_layers)
-        rows = [{"episode": i, **play_season(policy, env, seed + i, weights)} for i in range(episodes)]
-    finally:
-        env.close()
-    frame = pd.DataFrame(rows)
-    metrics = [*METRICS, *(["return"] if weights is not None else [])]
-    summary = frame[metrics].agg(["mean", "std"])
-    if episodes == 1:
-        summary.loc["std"] = 0.0
-    label = name or getattr(policy, "name", None) or type(policy).__name__
-    return EvaluationResult(str(label), frame, summary)
+    """:func:`~lmag_core.env.play.play` for ``policy``: a Policy, or what ``load_policy`` accepts."""
+    return play(load_policy(policy), site, weather, episodes, seed, reward, mode, noise, distribution,
+                max_episode_steps, name, years)
 
 
 def compare(results: list[EvaluationResult]) -> pd.DataFrame:

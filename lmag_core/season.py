@@ -1,13 +1,13 @@
 """One season, day by day, with its history: what the UI's stepper and the notebooks drive.
 
 A :class:`Season` owns a ``DSSATMaizeEnv`` (dict actions, so baselines' exact amounts and the 25 discrete
-actions both apply) and a :class:`~lmag_core.policy.Policy`. Each day it asks the policy for a
-:class:`~lmag_core.policy.Decision` (nitrogen kg N/ha, irrigation mm, and the policy's 25 Q-values when it
+actions both apply) and a :class:`~lmag_core.env.policy.Policy`. Each day it asks the policy for a
+:class:`~lmag_core.env.policy.Decision` (nitrogen kg N/ha, irrigation mm, and the policy's 25 Q-values when it
 has them); a caller may override the decision for that day; :meth:`Season.step` applies it and records a
 :class:`DayRecord`. The history answers "what did the crop, the agent and the reward look like on day t"
-for any day so far, under any reward weights; its totals are a :class:`~lmag_core.totals.SeasonTotals`.
+for any day so far, under any reward weights; its totals are a :class:`~lmag_core.env.totals.SeasonTotals`.
 
-The policy is anything :func:`lmag_core.catalog.load_policy` accepts: a baseline name, ``"manual"``
+The policy is anything :func:`lmag_core.policies.catalog.load_policy` accepts: a baseline name, ``"manual"``
 (nothing unless overridden), a training run or agent folder, or a policy object.
 
 :func:`management_days` lists the days a season's policy fertilised or irrigated, with the Q-value margins
@@ -31,16 +31,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import runs, shipped
-from .actions import MAX_AMOUNT, NOTHING
-from .arguments import integer, number, shown
-from .catalog import load_policy
-from .env import DSSATMaizeEnv
-from .errors import ConfigError, InvalidWeightsError, SeasonStateError
-from .policy import MANUAL, Decision
-from .rewards import PRESETS, RewardWeights, as_weights
-from .totals import SeasonTotals
-from .variables import scalar, variable
+from lmag_core.arguments import integer, number, shown
+from lmag_core.env.actions import MAX_AMOUNT, NOTHING
+from lmag_core.env.maize import DSSATMaizeEnv
+from lmag_core.env.policy import MANUAL, Decision
+from lmag_core.env.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.env.totals import SeasonTotals
+from lmag_core.errors import ConfigError, InvalidWeightsError, SeasonStateError
+from lmag_core.policies import shipped
+from lmag_core.policies.catalog import load_policy
+from lmag_core.training import runs
+from lmag_core.variables import scalar, variable
 
 
 @dataclass
@@ -68,7 +69,7 @@ class DayRecord:
 class Season:
     """A season stepped day by day; see the module docstring.
 
-    ``policy`` is anything :func:`~lmag_core.catalog.load_policy` accepts; ``weights`` (a preset name or RewardWeights) is the
+    ``policy`` is anything :func:`~lmag_core.policies.catalog.load_policy` accepts; ``weights`` (a preset name or RewardWeights) is the
     reward the caller watches (every preset is recorded too).
     """
 
@@ -272,7 +273,7 @@ def trained_reward_scale(spec: Any) -> float | None:
     if isinstance(spec, str) and spec in shipped.names():
         return float(shipped.trained_on(spec).reward_scale)
     if isinstance(spec, str | os.PathLike) and runs.is_run_folder(spec):
-        from .training import read_config
+        from lmag_core.training.loop import read_config
 
         return float(read_config(spec).reward_scale)
     return None
@@ -305,13 +306,13 @@ def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "flo
                    episodes: int = 1, seed: int = 0, reward: Any = None) -> pd.DataFrame:
     """The paper's table as numbers: one row per policy, mean over ``episodes`` seasons (seeds seed, seed+1, ...).
 
-    ``policies`` maps a row label to anything :func:`~lmag_core.catalog.load_policy` accepts: a baseline
+    ``policies`` maps a row label to anything :func:`~lmag_core.policies.catalog.load_policy` accepts: a baseline
     name, a shipped policy's name (``florida-1982/RF1/mlp``), an agent, a run or agent folder (a list of
-    names works too, each its own label). Columns: ``policy`` and ``lmag_core.evaluation.METRICS`` (N kg/ha, irrigation mm, yield
+    names works too, each its own label). Columns: ``policy`` and ``lmag_core.env.play.METRICS`` (N kg/ha, irrigation mm, yield
     kg/ha, leaching kg N/ha, RF1–RF5 returns), plus ``return`` under ``reward`` when given (e.g. custom weights).
     Seasons are run by ``lmag_core.evaluation.evaluate``.
     """
-    from .evaluation import evaluate
+    from lmag_core.evaluation import evaluate
 
     if not isinstance(policies, Mapping):
         policies = {str(name): name for name in policies}
@@ -328,8 +329,8 @@ def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "fro
     Shows what an agent reads and how its Q-values look before any learning; ``lm_mode='frozen'`` keeps it
     cheap on a CPU.
     """
-    from .agents.dqn import DQNConfig
-    from .agents.policy import make_agent
+    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.agents.policy import make_agent
 
     env = DSSATMaizeEnv(site=site)  # one probe season tells the soil layer count
     n_layers = env.n_layers

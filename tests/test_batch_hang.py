@@ -16,9 +16,9 @@ from conftest import needs_data
 from test_runner import assert_same, run
 
 from lmag_core import DSSATMaizeEnv
-from lmag_core.actions import decode
 from lmag_core.dssat.filex import Management, write_filex
 from lmag_core.dssat.runner import FILEX_NAME, DSSATRunner, RunMode
+from lmag_core.env.actions import decode
 from lmag_core.errors import DSSATRunError
 
 # The run that hung: season 8 (seed 8, uniformly random actions from np.random.default_rng(8)) of a

@@ -1,4 +1,4 @@
-"""The live best schedule (lmag_core.best_schedule) and its lab action, on the real DSSAT."""
+"""The live best schedule (lmag_core.policies.best_schedule) and its lab action, on the real DSSAT."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 
 from lab import RewardWeightsWidget
 from lab.best_schedule import BestScheduleAction
-from lmag_core.best_schedule import clear_cache, find_best_schedule, warm_starts
 from lmag_core.errors import ConfigError, InvalidWeightsError, LmagError
-from lmag_core.schedule import evaluate_schedule
+from lmag_core.policies.best_schedule import clear_cache, find_best_schedule, warm_starts
+from lmag_core.policies.schedule import evaluate_schedule
 
 WEIGHTS = "0.2,1.0,0.5,2.0"
 

@@ -8,7 +8,7 @@ import pytest
 from conftest import needs_data
 
 from lmag_core.cli import main
-from lmag_core.training import EPISODE_LOG, read_log
+from lmag_core.training.loop import EPISODE_LOG, read_log
 
 
 def lmag(*args, timeout=300):

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from lmag_core import runs
-from lmag_core.experiments import TASK_RETRIES, cell_dir
-from lmag_core.grid import load_grid
+from lmag_core.grid.runner import TASK_RETRIES, cell_dir
+from lmag_core.grid.spec import load_grid
+from lmag_core.training import runs
 
 BIN = Path(sys.executable).parent  # .venv/bin: ray and lmag
 EPISODES = 6  # experiments/tiny.toml

@@ -9,7 +9,7 @@ import pytest
 from conftest import needs_data
 
 from lmag_core import DSSATMaizeEnv
-from lmag_core.data import DataDownloadError, download, manifest
+from lmag_core.dssat.data import DataDownloadError, download, manifest
 
 
 @pytest.fixture

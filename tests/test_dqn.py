@@ -10,7 +10,7 @@ from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, LMAgent, MLPAgent, make_agent
 from lmag_core.agents.replay import ReplayBuffer, ReplaySamples
-from lmag_core.training import EPISODE_LOG, checkpoint_dir, read_log, train
+from lmag_core.training.loop import EPISODE_LOG, checkpoint_dir, read_log, train
 
 
 @pytest.fixture(scope="module")

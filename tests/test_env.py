@@ -11,9 +11,9 @@ from gymnasium.utils.env_checker import check_env
 
 import lmag_core
 from lmag_core import DSSATMaizeEnv, make_baseline
+from lmag_core.dssat.data import find_data_file
 from lmag_core.dssat.filex import Experiment, Management, parse_yyddd, write_filex
 from lmag_core.dssat.runner import DSSATRunner
-from lmag_core.dssat.sites import find_data_file
 from lmag_core.variables import ALL_VARIABLES, flat_names, flatten
 
 PRINTED = 1e-6  # values come from the same printed digits: equal to DSSAT's printed precision
@@ -28,8 +28,8 @@ def test_a_crop_that_fails_under_management_ends_the_season_that_day_as_a_run_to
     in the field until such a date (LAI 0, weights frozen, stage unchanged): the season must still end on
     the day the crop failed, equal to one DSSAT run of the whole schedule to maturity, and not run on.
     """
+    from lmag_core.env.simulator import WeatherSetting
     from lmag_core.errors import SeasonNotMaturedWarning
-    from lmag_core.simulator import WeatherSetting
 
     env = DSSATMaizeEnv(site="florida-1982", weather="generated", lookahead=lookahead)
     env.reset(seed=0)
@@ -398,9 +398,9 @@ def test_a_crop_failure_ends_the_season_without_maturity_and_is_no_run_failure()
     DSSAT says "Crop failure growth program terminated" and still prints its summary: the season ends there,
     unmatured (a warning quotes DSSAT), not as a DSSAT error, and evaluation reports no harvest.
     """
+    from lmag_core.env.simulator import WeatherSetting
+    from lmag_core.env.totals import SeasonTotals
     from lmag_core.errors import SeasonNotMaturedWarning
-    from lmag_core.simulator import WeatherSetting
-    from lmag_core.totals import SeasonTotals
 
     env = DSSATMaizeEnv(site="florida")
     env.reset(seed=0)

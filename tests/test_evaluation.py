@@ -7,14 +7,8 @@ from conftest import needs_data
 
 from lmag_core import DSSATMaizeEnv, make_baseline
 from lmag_core.agents.policy import MLPAgent
-from lmag_core.evaluation import (
-    METRICS,
-    TABLE6_NOISE,
-    ObservationNoise,
-    compare,
-    evaluate,
-    noise_study,
-)
+from lmag_core.env.play import METRICS, ObservationNoise
+from lmag_core.evaluation import TABLE6_NOISE, compare, evaluate, noise_study
 
 
 @needs_data
@@ -39,7 +33,7 @@ def test_florida_guideline_row_of_table2(tmp_path):
 @needs_data
 def test_lean_baseline_irrigates_on_water_stress_on_the_action_grid():
     """`lean` (a demonstrator): 200 kg N in grid doses, and 24 mm only the day after stress shows, >= 5 d apart."""
-    from lmag_core.evaluation import make_eval_env, play_season
+    from lmag_core.env.play import make_eval_env, play_season
     from lmag_core.variables import scalar
 
     class Recording:  # `lean`, noting the stress each day's decision saw

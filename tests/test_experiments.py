@@ -13,14 +13,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.cell import FAILED_FILE, RESULT_FILE, cell_status, run_cell
 from lmag_core.cli import main
+from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError
-from lmag_core.experiments import cell_dir, grid_status, run_grid, write_table
-from lmag_core.grid import load_grid
-from lmag_core.rewards import PRESETS
+from lmag_core.grid.cell import FAILED_FILE, RESULT_FILE, cell_status, run_cell
+from lmag_core.grid.runner import cell_dir, grid_status, run_grid, write_table
+from lmag_core.grid.spec import load_grid
+from lmag_core.training import runs
 
 TINY = ("florida__RF1__mlp__seed0", "florida__RF1__mlp__seed1")
 EPISODES = 6  # experiments/tiny.toml

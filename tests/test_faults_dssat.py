@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from conftest import DATA, needs_data
 
-from lmag_core.baselines import make_baseline
 from lmag_core.dssat import checks
-from lmag_core.env import DSSATMaizeEnv
+from lmag_core.env.baselines import make_baseline
+from lmag_core.env.maize import DSSATMaizeEnv
 from lmag_core.errors import DataFileError, DataFileWarning, SeasonNotMaturedWarning
 
 pytestmark = needs_data

@@ -19,12 +19,12 @@ from pathlib import Path
 import pytest
 from conftest import needs_data
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.catalog import load_policy
 from lmag_core.cli import main
-from lmag_core.runs import RunFileError, RunLockedError
-from lmag_core.training import EPISODE_LOG, read_log
+from lmag_core.policies.catalog import load_policy
+from lmag_core.training import runs
+from lmag_core.training.loop import EPISODE_LOG, read_log
+from lmag_core.training.runs import RunFileError, RunLockedError
 
 TINY = ["--agent", "mlp", "--site", "florida", "--max-episode-steps", "4", "--set", "batch_size=8",
         "--set", "buffer_size=100", "--set", "checkpoint_every=1", "--hidden", "16", "--no-progress"]

@@ -15,8 +15,8 @@ from lab import PolicyComparison, RewardWeightsWidget, SeasonStepper, TrainingMo
 from lab.plots import q_grid
 from lab.training_monitor import lmag_trainer
 from lmag_core import PRESETS, DSSATMaizeEnv, RewardWeights
-from lmag_core.runs import read_log
 from lmag_core.season import Season, untrained_agent
+from lmag_core.training.runs import read_log
 
 
 @pytest.fixture(scope="module")
@@ -248,7 +248,7 @@ def test_monitor_trains_with_lmag_core_and_stops(tmp_path):
 
 
 def test_lmag_core_imports_no_ui_library():
-    code = ("import sys, lmag_core, lmag_core.season, lmag_core.evaluation, lmag_core.training; "
+    code = ("import sys, lmag_core, lmag_core.season, lmag_core.evaluation, lmag_core.training.loop; "
             "bad = [m for m in ('ipywidgets', 'plotly', 'IPython', 'ipykernel') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)

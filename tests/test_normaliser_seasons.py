@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from conftest import needs_data
 
-from lmag_core.baselines import make_baseline
-from lmag_core.env import DSSATMaizeEnv
+from lmag_core.env.baselines import make_baseline
+from lmag_core.env.maize import DSSATMaizeEnv
 from lmag_core.text.normaliser import clip_report
 from lmag_core.variables import variable
 

@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from properties import any_float, anything, check_refusal, json_anything, outcome
 
 from lmag_core.agents.dqn import DQNConfig
+from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError, LmagError
-from lmag_core.grid import CELL_KEYS, CONFIG_KEYS, load_grid
-from lmag_core.rewards import PRESETS
-from lmag_core.schedule import Schedule, load_schedule
+from lmag_core.grid.spec import CELL_KEYS, CONFIG_KEYS, load_grid
+from lmag_core.policies.schedule import Schedule, load_schedule
 
 FIELDS = [f.name for f in dataclasses.fields(DQNConfig)]
 DEFAULTS = DQNConfig().to_dict()
@@ -170,7 +170,7 @@ def test_a_refused_config_value_names_the_field():
                          st.sampled_from(list(PRESETS))),
        scale=st.one_of(any_float, st.floats(1e-6, 1e20)))
 def test_training_weights_and_scale_give_finite_learnable_returns_or_are_refused(weights, scale):
-    from lmag_core.rewards import TRAINABLE_RETURN, as_weights
+    from lmag_core.env.rewards import TRAINABLE_RETURN, as_weights
 
     config = outcome(lambda: DQNConfig(agent="mlp", site="florida", reward=weights, reward_scale=scale), weights, scale,
                      about=("reward", "reward_scale"))

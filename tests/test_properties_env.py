@@ -12,12 +12,12 @@ from hypothesis import strategies as st
 from properties import any_float, anything, assert_finite, check_refusal, outcome
 
 import lmag_core  # noqa: F401  (registers the environment)
-from lmag_core.baselines import BASELINES
-from lmag_core.dssat.sites import WEATHER_MODES, available_sites
-from lmag_core.env import MODES, OBSERVATIONS
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.maize import MODES, OBSERVATIONS
+from lmag_core.env.rewards import PRESETS
+from lmag_core.env.simulator import LOOKAHEADS
+from lmag_core.env.sites import WEATHER_MODES, available_sites
 from lmag_core.errors import SeasonStateError
-from lmag_core.rewards import PRESETS
-from lmag_core.simulator import LOOKAHEADS
 
 ENV_ID = "lmag/DSSATMaize-v0"
 SITES = available_sites() if HAVE_DATA else ["florida"]  # the data sites need LMAG_DSSAT_DATA

@@ -14,12 +14,12 @@ pytest.importorskip("ipywidgets")
 
 from lab.policy_comparison import PolicyComparison  # noqa: E402
 from lab.season_stepper import SeasonStepper  # noqa: E402
-from lmag_core.baselines import BASELINES  # noqa: E402
-from lmag_core.dssat.sites import WEATHER_MODES, available_sites  # noqa: E402
+from lmag_core.env.baselines import BASELINES  # noqa: E402
+from lmag_core.env.play import METRICS  # noqa: E402
+from lmag_core.env.policy import MANUAL  # noqa: E402
+from lmag_core.env.rewards import PRESETS  # noqa: E402
+from lmag_core.env.sites import WEATHER_MODES, available_sites  # noqa: E402
 from lmag_core.errors import LmagError  # noqa: E402
-from lmag_core.evaluation import METRICS  # noqa: E402
-from lmag_core.policy import MANUAL  # noqa: E402
-from lmag_core.rewards import PRESETS  # noqa: E402
 
 sites = st.one_of(st.just("florida"), st.sampled_from(available_sites()), anything)
 weathers = st.one_of(st.sampled_from([*WEATHER_MODES, None]), anything)

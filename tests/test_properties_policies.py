@@ -7,12 +7,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from properties import anything, check_refusal, json_anything
 
-from lmag_core import runs
-from lmag_core.baselines import BASELINES
-from lmag_core.catalog import load_policy
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.policy import MANUAL, Policy
 from lmag_core.errors import LmagError
-from lmag_core.policy import MANUAL, Policy
-from lmag_core.schedule import SCHEDULE_FILE, shipped_schedules
+from lmag_core.policies.catalog import load_policy
+from lmag_core.policies.schedule import SCHEDULE_FILE, shipped_schedules
+from lmag_core.training import runs
 
 # names: the ones load_policy knows (baselines, manual, schedules) changed a little, and anything else
 known = st.sampled_from([*BASELINES, MANUAL, *shipped_schedules()])

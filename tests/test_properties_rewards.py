@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from properties import any_float, anything, check_refusal, outcome
 
+from lmag_core.env.rewards import MAX_WEIGHT, PRESETS, RewardWeights, as_weights
 from lmag_core.errors import InvalidWeightsError
-from lmag_core.rewards import MAX_WEIGHT, PRESETS, RewardWeights, as_weights
 
 weights_lists = st.lists(st.one_of(any_float, st.integers(), anything), min_size=0, max_size=6)
 # typed weights: numbers in any spelling, separated as a user would, or a preset name in any case

@@ -11,11 +11,11 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from properties import any_float, anything, assert_finite, check_refusal, outcome
 
-from lmag_core.baselines import BASELINES
-from lmag_core.dssat.sites import WEATHER_MODES, available_sites
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.policy import MANUAL
+from lmag_core.env.rewards import PRESETS
+from lmag_core.env.sites import WEATHER_MODES, available_sites
 from lmag_core.errors import LmagError
-from lmag_core.policy import MANUAL
-from lmag_core.rewards import PRESETS
 from lmag_core.season import Season
 
 SITES = available_sites() if HAVE_DATA else ["florida"]

@@ -8,17 +8,17 @@ import pytest
 import torch
 
 from lmag_core import DSSATMaizeEnv
-from lmag_core.actions import NOTHING
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import Agent, make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
-from lmag_core.catalog import load_policy
-from lmag_core.dssat.sites import Site, available_sites, get_site
+from lmag_core.env.actions import NOTHING
+from lmag_core.env.sites import Site, available_sites, get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.training import random_actions, read_log, select_actions, train
+from lmag_core.policies.catalog import load_policy
+from lmag_core.training.loop import random_actions, read_log, select_actions, train
 
 
 @pytest.mark.parametrize("agent", ["mlp", "lm"])

@@ -9,8 +9,10 @@ from conftest import needs_data
 
 from lab.plots import learning_curves_figure
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.experiments import write_table
-from lmag_core.grid import load_grid
+from lmag_core.env.rewards import PRESETS
+from lmag_core.grid.runner import write_table
+from lmag_core.grid.spec import load_grid
+from lmag_core.policies.schedule import shipped_schedules
 from lmag_core.results import (
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
@@ -43,10 +45,8 @@ from lmag_core.results import (
     table_summary,
     write_policy_table,
 )
-from lmag_core.rewards import PRESETS
-from lmag_core.schedule import shipped_schedules
 from lmag_core.season import score_policies, shipped_policies
-from lmag_core.training import train
+from lmag_core.training.loop import train
 
 
 def test_paper_tables_hold_tables_2_and_3_as_reported():

@@ -11,11 +11,11 @@ from conftest import needs_data
 
 from lmag_core import DSSATMaizeEnv
 from lmag_core.dssat.batch import BatchServer
+from lmag_core.dssat.data import find_data_file
 from lmag_core.dssat.executable import find_standard_data
 from lmag_core.dssat.filex import Management, write_filex
 from lmag_core.dssat.outputs import read_daily
 from lmag_core.dssat.runner import BATCH_FAILURES_TOLERATED, DSSATRunner, RunMode
-from lmag_core.dssat.sites import find_data_file
 from lmag_core.dssat.trimming import WeatherFile, summary_codes_first, trim_fertilizers
 from lmag_core.errors import DSSATRunError
 from lmag_core.variables import VARIABLES, Conversion

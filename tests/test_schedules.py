@@ -7,12 +7,13 @@ import signal
 import pytest
 from conftest import needs_data
 
-from lmag_core.catalog import load_policy
 from lmag_core.cli import main
-from lmag_core.env import DSSATMaizeEnv
+from lmag_core.env.maize import DSSATMaizeEnv
+from lmag_core.env.play import play_season
 from lmag_core.errors import ConfigError
-from lmag_core.evaluation import evaluate, play_season
-from lmag_core.schedule import (
+from lmag_core.evaluation import evaluate
+from lmag_core.policies.catalog import load_policy
+from lmag_core.policies.schedule import (
     Event,
     Outcome,
     Schedule,
@@ -23,7 +24,7 @@ from lmag_core.schedule import (
     load_schedule,
     shipped_schedules,
 )
-from lmag_core.schedule_search import optimise
+from lmag_core.policies.schedule_search import optimise
 
 # N and water on one day, an event on the first day after planting, one after maturity (never applied)
 EVENTS = (Event(1, 40.0, 6.0), Event(20, 80.0, 0.0), Event(35, 0.0, 24.0), Event(45, 40.0, 12.0),

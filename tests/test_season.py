@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import needs_data
 
-from lmag_core import shipped
-from lmag_core.actions import NOTHING, decode
+from lmag_core.env.actions import NOTHING, decode
+from lmag_core.policies import shipped
 from lmag_core.season import (
     MANAGEMENT_COLUMNS,
     Season,

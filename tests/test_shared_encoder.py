@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import lmag_core  # noqa: F401  (registers the environment)
-from lmag_core import shipped
 from lmag_core.agents.policy import Agent
+from lmag_core.policies import shipped
 
 NAMES = ("florida-1982/RF1/lm", "florida-1982/RF5/lm")
 RSS_TARGET_MB = 600  # all shipped policies in one process (issue 40; each held its own MiniLM before: ~1,350)
@@ -54,7 +54,7 @@ def test_two_shipped_lm_policies_share_the_frozen_encoder_and_give_their_own_q_v
 # it starts at the size of the pytest process that started this one (1.5 GB late in the suite)
 RSS_SCRIPT = """
 from pathlib import Path
-from lmag_core import shipped
+from lmag_core.policies import shipped
 agents = [shipped.load(name) for name in shipped.names()]
 status = Path("/proc/self/status").read_text().splitlines()
 print(int(next(line for line in status if line.startswith("VmHWM:")).split()[1]) // 1024)

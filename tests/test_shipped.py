@@ -17,15 +17,17 @@ import torch
 from conftest import needs_data
 from safetensors.torch import load_file, save_file
 
-from lmag_core import DSSATMaizeEnv, runs, shipped, shipping
+from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.agents.policy import Agent, make_agent
-from lmag_core.catalog import load_policy, policy_names
 from lmag_core.cli import main
 from lmag_core.errors import ShippingError, UnknownPolicyError
-from lmag_core.runs import RunFileError
+from lmag_core.policies import shipped, shipping
+from lmag_core.policies.catalog import load_policy, policy_names
 from lmag_core.text.tokens import bundled_model_dir
-from lmag_core.training import TrainState, save_checkpoint
+from lmag_core.training import runs
+from lmag_core.training.loop import TrainState, save_checkpoint
+from lmag_core.training.runs import RunFileError
 
 pytestmark = needs_data
 

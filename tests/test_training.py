@@ -17,8 +17,8 @@ from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent
 from lmag_core.agents.replay import ReplayBuffer
-from lmag_core.catalog import load_policy
-from lmag_core.training import (
+from lmag_core.policies.catalog import load_policy
+from lmag_core.training.loop import (
     CONFIG_FILE,
     EPISODE_FIELDS,
     EPISODE_LOG,

@@ -14,9 +14,9 @@ from lmag_core.agents.lm_qnetwork import LMQNetwork, LMQNetworkConfig
 from lmag_core.agents.policy import Agent, make_agent
 from lmag_core.agents.replay import ReplayBuffer
 from lmag_core.errors import TrainingDivergedError
-from lmag_core.evaluator import PENDING_FILE, greedy_row, load_pending
-from lmag_core.runs import EVAL_LOG, append_log, checkpoint_dir, read_log
-from lmag_core.training import open_run, train
+from lmag_core.training.evaluator import PENDING_FILE, greedy_row, load_pending
+from lmag_core.training.loop import open_run, train
+from lmag_core.training.runs import EVAL_LOG, append_log, checkpoint_dir, read_log
 
 
 def reference_update(dqn: DQN, samples) -> None:

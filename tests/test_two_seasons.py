@@ -8,9 +8,9 @@ import pytest
 
 from lab import PolicyComparison, TrainingMonitor
 from lab.two_seasons import PANELS, compare_seasons
-from lmag_core.best_schedule import training_references
 from lmag_core.errors import ConfigError
-from lmag_core.schedule import load_schedule
+from lmag_core.policies.best_schedule import training_references
+from lmag_core.policies.schedule import load_schedule
 
 
 def test_two_policies_on_one_season_by_day_after_planting():

@@ -15,9 +15,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from lmag_core.actions import encode
-from lmag_core.baselines import RulePolicy, make_baseline
-from lmag_core.dssat.sites import get_site
+from lmag_core.env.actions import encode
+from lmag_core.env.baselines import RulePolicy, make_baseline
+from lmag_core.env.sites import get_site
 
 
 class Demonstrations:

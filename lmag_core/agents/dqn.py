@@ -23,9 +23,9 @@ import torch.nn.functional as F
 from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
 from lmag_core.agents.recipes import RECIPES, recipe_values
 from lmag_core.agents.replay import ReplaySamples
-from lmag_core.baselines import BASELINES
 from lmag_core.config import JSONConfig
-from lmag_core.env import MODES as ENV_MODES
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.maize import MODES as ENV_MODES
 from lmag_core.errors import ConfigError
 
 AGENTS = ("lm", "mlp")
@@ -95,7 +95,7 @@ class DQNConfig(JSONConfig):
     explore_omit_n_days: int = 1
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
-    demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.baselines); None: the site's
+    demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.env.baselines); None: the site's
     demo_epsilon: float = 0.2  # chance that a demonstration day takes an exploring random action instead
     terminal_repeats: int = 8  # times the terminal transition is stored (paper: 8)
     reward_scale: float = 1.0  # rewards are multiplied by this before learning (logs keep $/ha)
@@ -108,8 +108,8 @@ class DQNConfig(JSONConfig):
 
     def __post_init__(self) -> None:
         from lmag_core.config import check_fields
-        from lmag_core.dssat.sites import WEATHER_MODES, available_sites
-        from lmag_core.rewards import TRAINABLE_RETURN, as_weights
+        from lmag_core.env.rewards import TRAINABLE_RETURN, as_weights
+        from lmag_core.env.sites import WEATHER_MODES, available_sites
 
         check_fields(self)  # each field's type, as from_dict checks it (a dict for lm becomes its config)
         if self.site not in available_sites():

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lmag_core.actions import N_ACTIONS, NOTHING, from_levels, levels
+from lmag_core.env.actions import N_ACTIONS, NOTHING, from_levels, levels
 
 
 def random_actions(rng: np.random.Generator, n: int, config) -> np.ndarray:

@@ -56,7 +56,7 @@ def shared_frozen_encoders() -> Iterator[None]:
     """Within this block (in this thread), ``load_encoder`` returns one read-only copy per (name, seed).
 
     For loading networks whose whole encoder is frozen (mode 'frozen') to evaluate them, e.g. shipped
-    policies (:func:`lmag_core.shipped.load`): each such network holds ~90 MB of MiniLM that no training
+    policies (:func:`lmag_core.policies.shipped.load`): each such network holds ~90 MB of MiniLM that no training
     changes, so one copy serves them all (its parameters have ``requires_grad`` off). Never for a network
     that trains encoder layers ('full', 'top-k'): it would train the other networks' copy too.
     """

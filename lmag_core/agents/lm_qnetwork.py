@@ -31,7 +31,7 @@ the TD target; the target's trainable layers and head are separate copies, chang
 A checkpoint (``save_pretrained``) is a folder with ``config.json`` (this module's config, version-stamped;
 loading rejects unknown keys), ``backbone/config.json`` (the encoder's Hugging Face config, so loading needs
 no original weights) and ``model.safetensors`` (all weights). A *compact* checkpoint (what a shipped policy
-carries, ``lmag_core.shipped``) holds only ``config.json`` and the trained tensors in float16: its frozen part
+carries, ``lmag_core.policies.shipped``) holds only ``config.json`` and the trained tensors in float16: its frozen part
 is the encoder ``config.encoder`` names, loaded from the user's own copy.
 """
 
@@ -415,7 +415,7 @@ class LMQNetwork(nn.Module):
     def save_pretrained(self, directory: str | Path, compact: bool = False) -> Path:
         """Write config, encoder config and weights (safetensors) into ``directory``.
 
-        ``compact`` (a shipped policy, :mod:`lmag_core.shipped`): only ``trained_keys``, parameters in float16
+        ``compact`` (a shipped policy, :mod:`lmag_core.policies.shipped`): only ``trained_keys``, parameters in float16
         (buffers, e.g. the head's input statistics, as they are), and no encoder config; ``config.encoder``
         names the encoder, whose frozen part loading takes from the local copy. Refused in 'full' mode, where
         that compact copy would hold the whole encoder.
@@ -442,7 +442,7 @@ class LMQNetwork(nn.Module):
         ``compact`` one on the local copy of the encoder its config names (``load_encoder``).
 
         A compact file must hold exactly ``trained_keys``; one that lacks or adds a tensor raises
-        :class:`~lmag_core.runs.RunFileError` naming it.
+        :class:`~lmag_core.training.runs.RunFileError` naming it.
         """
         from safetensors.torch import load_file
         from transformers import AutoConfig, AutoModel

@@ -1,4 +1,4 @@
-"""Q-network agents (MLP and language model); each is a :class:`~lmag_core.policy.Policy`.
+"""Q-network agents (MLP and language model); each is a :class:`~lmag_core.env.policy.Policy`.
 
 Every agent has:
 
@@ -7,31 +7,32 @@ Every agent has:
 * ``reset()``: called at the start of a season (agents keep no state within a season);
 * ``save(directory)`` / ``Agent.load(directory)``: ``agent.json`` plus safetensors weights, no pickles;
   ``save(directory, compact=True)`` writes the compact form a shipped policy carries (float16, and for an LM
-  agent only what training changed; ``agent.json`` says ``"weights": "compact"``, see ``lmag_core.shipped``).
+  agent only what training changed; ``agent.json`` says ``"weights": "compact"``, see ``lmag_core.policies.shipped``).
 
 For training, an agent also turns observations into fixed-size states (``preprocess``: scaled floats for
 ``mlp``, compact-text token ids for ``lm``), evaluates a network on a batch of states (``q_of``) and builds
 its target network (``make_target``, a separate instance; see ``lmag_core.agents.lm_qnetwork`` for what an LM
-target shares). Folders are loaded by name through :func:`lmag_core.catalog.load_policy`.
+target shares). Folders are loaded by name through :func:`lmag_core.policies.catalog.load_policy`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from lmag_core.actions import decode
 from lmag_core.agents.mlp import MLPQNetwork, StateScaler
 from lmag_core.agents.weights import load_exactly, save_weights
-from lmag_core.errors import ModelNotAvailableError
-from lmag_core.policy import Decision
-from lmag_core.runs import AGENT_FILE, RunFileError, damaged
+from lmag_core.config import AGENT_FILE
+from lmag_core.env.actions import decode
+from lmag_core.env.policy import Decision
+from lmag_core.errors import ModelNotAvailableError, RunFileError, damaged
 from lmag_core.variables import STATE_VARIABLES, flat_names
 
 MLP_WEIGHTS = "model.safetensors"
@@ -45,6 +46,22 @@ def split_batch(observations: dict) -> list[dict]:
     """A vector env's batched observation dict -> one observation dict per env."""
     n = len(next(iter(observations.values())))
     return [{k: v[i] for k, v in observations.items()} for i in range(n)]
+
+
+# torch sums in another order when its thread count changes: agents act on one thread wherever a result must
+# reproduce (shipped policies' rows, the tables, lmag evaluate)
+ACTING_THREADS = 1
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Agents act on ``ACTING_THREADS`` torch threads inside; the count before is restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(ACTING_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class Agent(ABC):
@@ -154,7 +171,7 @@ class Agent(ABC):
     def load(directory: str | Path) -> Agent:
         """The agent saved in ``directory`` (by ``save``).
 
-        A missing or damaged ``agent.json`` or weights file raises :class:`~lmag_core.runs.RunFileError`
+        A missing or damaged ``agent.json`` or weights file raises :class:`~lmag_core.errors.RunFileError`
         naming the file.
         """
         directory = Path(directory)

@@ -1,12 +1,12 @@
 """An agent's weights on disk: safetensors, either full (as trained, float32) or compact (float16).
 
-A *compact* file is what a shipped policy carries (:mod:`lmag_core.shipped`): float16 halves the bytes and
+A *compact* file is what a shipped policy carries (:mod:`lmag_core.policies.shipped`): float16 halves the bytes and
 changes a Q-value by about 1e-3 of its size, far below the gaps between actions that a trained agent acts on
 (the shipped policy's own evaluation is what the registry records). Loading copies the float16 values into
 the network's float32 parameters, so the agent computes in float32 either way.
 
 :func:`load_exactly` refuses a file whose tensor names differ from the ones the agent's config builds, with a
-one-line :class:`~lmag_core.runs.RunFileError` that names the file and the keys.
+one-line :class:`~lmag_core.errors.RunFileError` that names the file and the keys.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from lmag_core.runs import RunFileError
+from lmag_core.errors import RunFileError
 
 COMPACT_DTYPE = torch.float16
 COMPACT_MAX = float(torch.finfo(COMPACT_DTYPE).max)  # 65504: beyond it a float16 is inf

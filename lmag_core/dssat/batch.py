@@ -37,7 +37,7 @@ import termios
 import time
 from pathlib import Path
 
-from ..errors import DSSATRunError
+from lmag_core.errors import DSSATRunError
 
 RUN_LIST = "LMAGRUNS.v48"
 # A crop failure ends a season normally (DSSAT still prints its summary): only other "terminated"s are errors.

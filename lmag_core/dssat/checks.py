@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from ..errors import DataFileError, DataFileWarning
+from lmag_core.errors import DataFileError, DataFileWarning
 
 SEASON_WEATHER_DAYS = 250  # weather a season needs from its start (and at most to the end of that year)
 REQUIRED_WEATHER = ("SRAD", "TMAX", "TMIN", "RAIN")  # DSSAT stops without these (Check_Weather_Headers)

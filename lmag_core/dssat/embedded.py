@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-from .filex import yyddd
+from lmag_core.dssat.filex import yyddd
 
 
 def _f(x: float, width: int, digits: int) -> str:

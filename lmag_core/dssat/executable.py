@@ -13,7 +13,7 @@ import platform
 import stat
 from pathlib import Path
 
-from ..errors import DSSATExecutableError
+from lmag_core.errors import DSSATExecutableError
 
 EXE_ENV = "LMAG_DSSAT_EXE"
 HOME_ENV = "LMAG_DSSAT_HOME"  # a folder with DSSAT's Genotype/, StandardData/, Pest/

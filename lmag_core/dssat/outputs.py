@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DSSATRunError
-from ..variables import VARIABLES, Conversion, Variable
+from lmag_core.errors import DSSATRunError
+from lmag_core.variables import VARIABLES, Conversion, Variable
 
 SEASON_FILE = "PlantGro.OUT"  # a row per day from planting: the season's length and its planted days
 STAGES_FILE = "OVERVIEW.OUT"  # the growth-stage events (maturity, and Conversion.STAGE variables)

@@ -17,12 +17,12 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import DSSATRunError
-from .batch import BatchServer, failed
-from .executable import find_executable, find_standard_data
-from .outputs import SimulatedSeason, parse_season
-from .trimming import WeatherFile, fertilizers_known, write_trimmed_data
-from .workdirs import WEATHER_DIR, new_folder, remove_folder, write_profile
+from lmag_core.dssat.batch import BatchServer, failed
+from lmag_core.dssat.executable import find_executable, find_standard_data
+from lmag_core.dssat.outputs import SimulatedSeason, parse_season
+from lmag_core.dssat.trimming import WeatherFile, fertilizers_known, write_trimmed_data
+from lmag_core.dssat.workdirs import WEATHER_DIR, new_folder, remove_folder, write_profile
+from lmag_core.errors import DSSATRunError
 
 FILEX_NAME = "LMAG0001.MZX"
 WEATHER_MARGIN_DAYS = 2  # weather rows kept beyond a run's last day

@@ -1,6 +1,6 @@
 """The best schedule for any reward weights, found live: a schedule search with a time budget.
 
-``lmag optimise`` (:func:`~lmag_core.schedule_search.optimise`) spends a number of DSSAT evaluations from
+``lmag optimise`` (:func:`~lmag_core.policies.schedule_search.optimise`) spends a number of DSSAT evaluations from
 nothing; a question asked in a lesson ("what is best for the weights I just typed?") needs an answer in
 seconds. :func:`find_best_schedule` runs the same search for a time budget instead:
 
@@ -24,12 +24,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .dssat.sites import get_site
-from .errors import ConfigError
-from .rewards import as_weights
-from .schedule import Schedule, load_schedule, shipped_schedules
-from .schedule_search import METHOD, check_weather, optimise
-from .totals import SeasonTotals
+from lmag_core.env.rewards import as_weights
+from lmag_core.env.sites import get_site
+from lmag_core.env.totals import SeasonTotals
+from lmag_core.errors import ConfigError
+from lmag_core.policies.schedule import Schedule, load_schedule, shipped_schedules
+from lmag_core.policies.schedule_search import METHOD, check_weather, optimise
 
 DEFAULT_TIME_BUDGET_S = 60.0  # the benchmark's budget (benchmarks/live_optimise.py)
 MAX_EVALUATIONS = 1_000_000  # no evaluation limit in practice: time ends a live search
@@ -144,11 +144,12 @@ def training_references(site: str, reward="RF1", weather: str | None = None, eva
     one schedule is the best any policy can do): the shipped schedule for a preset, else one searched live for
     ``time_budget_s``. On generated or historical weather each season differs and no one schedule is a bound.
     """
-    from .evaluation import evaluate
+    from lmag_core.env.baselines import make_baseline
+    from lmag_core.env.play import play
 
     spec = get_site(site)
     weather = weather or spec.default_weather
-    baseline = evaluate(spec.baseline, site=spec.name, weather=weather, episodes=eval_episodes, seed=eval_seed,
+    baseline = play(make_baseline(spec.baseline), site=spec.name, weather=weather, episodes=eval_episodes, seed=eval_seed,
                         reward=reward).summary.loc["mean", "return"]
     out = {f"{spec.baseline} (baseline)": float(baseline)}
     if weather == "fixed":
@@ -162,7 +163,7 @@ def training_references(site: str, reward="RF1", weather: str | None = None, eva
 
 
 def _preset_name(reward) -> str | None:
-    from .rewards import PRESETS
+    from lmag_core.env.rewards import PRESETS
 
     weights = as_weights(reward)
     return next((name for name, preset in PRESETS.items() if preset == weights), None)

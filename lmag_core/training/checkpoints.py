@@ -3,9 +3,9 @@
 A checkpoint holds ``agent/`` (agent.json + safetensors), ``target.safetensors``, ``optimizer.pt`` (read with
 ``torch.load(weights_only=True)``), ``replay.safetensors``, ``rng.safetensors``, ``state.json`` (counters,
 NumPy RNG state) and, where greedy evaluations were still out, their snapshots
-(:data:`~lmag_core.evaluator.PENDING_FILE`): nothing is unpickled. The pointer of a checkpoint carries the
-checksum of each of its files (:mod:`lmag_core.runs`); a resume whose latest checkpoint is damaged falls back
-to the previous one, and one that cannot resume raises :class:`~lmag_core.runs.RunFileError` naming the file.
+(:data:`~lmag_core.training.evaluator.PENDING_FILE`): nothing is unpickled. The pointer of a checkpoint carries the
+checksum of each of its files (:mod:`lmag_core.training.runs`); a resume whose latest checkpoint is damaged falls back
+to the previous one, and one that cannot resume raises :class:`~lmag_core.training.runs.RunFileError` naming the file.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQN
 from lmag_core.agents.policy import Agent
 from lmag_core.agents.replay import ReplayBuffer
-from lmag_core.evaluator import PENDING_FILE, load_pending, save_pending
-from lmag_core.runs import EPISODE_LOG, checkpoint_dir, read_log
+from lmag_core.training import runs
+from lmag_core.training.evaluator import PENDING_FILE, load_pending, save_pending
+from lmag_core.training.runs import EPISODE_LOG, checkpoint_dir, read_log
 
 
 @dataclass
@@ -82,7 +82,7 @@ def _part(path: Path, read: Callable[[Path], object]) -> object:
 def load_checkpoint(folder: Path, dqn: DQN, replay: ReplayBuffer, rng: np.random.Generator) -> TrainState:
     """Restore networks, optimiser, replay and RNG states from a full checkpoint; returns the counters.
 
-    A missing, damaged or misfitting file raises :class:`~lmag_core.runs.RunFileError` naming it.
+    A missing, damaged or misfitting file raises :class:`~lmag_core.training.runs.RunFileError` naming it.
     """
     from safetensors.torch import load_file
 

@@ -2,7 +2,7 @@
 
 :class:`DSSATMaizeEnv` is the Gymnasium face: spaces, seeding, actions (and the baseline that sets the
 input a mode leaves to it), rewards and info. The DSSAT runs behind it, and the season's state, are
-:class:`~lmag_core.simulator.SeasonSimulator`'s.
+:class:`~lmag_core.env.simulator.SeasonSimulator`'s.
 """
 
 from __future__ import annotations
@@ -14,14 +14,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import actions as act
-from .arguments import choice, integer, number, shown
-from .baselines import BASELINES, make_baseline
-from .dssat.sites import get_site
-from .errors import ConfigError, DataFileError, LmagError, SeasonNotMaturedWarning
-from .rewards import PRESETS, RewardWeights, as_weights
-from .simulator import LOOKAHEADS, SeasonSimulator
-from .variables import (
+from lmag_core.arguments import choice, integer, number, shown
+from lmag_core.env import actions as act
+from lmag_core.env.baselines import BASELINES, make_baseline
+from lmag_core.env.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.env.simulator import LOOKAHEADS, SeasonSimulator
+from lmag_core.env.sites import get_site
+from lmag_core.errors import ConfigError, DataFileError, LmagError, SeasonNotMaturedWarning
+from lmag_core.variables import (
     ALL_VARIABLES,
     VARIABLES,
     Variable,

@@ -15,9 +15,39 @@ import urllib.request
 from importlib import resources
 from pathlib import Path
 
-from .dssat.sites import cache_dir
-from .errors import LmagError
+from lmag_core.errors import DataFileNotFoundError, LmagError
 
+DATA_ENV = "LMAG_DSSAT_DATA"
+CACHE_ENV = "LMAG_CACHE"
+DATA_COMMIT = "ac780c7532a4babafdf9156051358c5fdf0933e6"  # DSSAT/dssat-csm-data, pinned
+
+
+def cache_dir() -> Path:
+    """Where ``lmag data download`` puts DSSAT's public files."""
+    base = os.environ.get(CACHE_ENV) or os.path.join(os.path.expanduser("~"), ".cache", "lmag")
+    return Path(base) / "dssat-data" / DATA_COMMIT[:12]
+
+
+def data_roots() -> list[Path]:
+    """Folders searched for DSSAT's public files, in order: ``$LMAG_DSSAT_DATA``, then the user cache."""
+    roots = []
+    if os.environ.get(DATA_ENV, "").strip():
+        roots.append(Path(os.environ[DATA_ENV]).expanduser())
+    roots.append(cache_dir())
+    return roots
+
+
+def find_data_file(relative: str) -> Path:
+    """A DSSAT data file such as ``Maize/UFGA8201.MZX``; raises naming the file and the folders searched."""
+    roots = data_roots()
+    for root in roots:
+        if (root / relative).is_file():
+            return root / relative
+    searched = ", ".join(str(r) for r in roots)
+    raise DataFileNotFoundError(
+        f"DSSAT data file {relative!r} not found (searched: {searched}). Point {DATA_ENV} at a copy of "
+        f"DSSAT's public data (folders Maize/, Weather/, Soil/), or run `lmag data download`."
+    )
 URL_ENV = "LMAG_DATA_URL"
 
 

@@ -5,15 +5,15 @@ its events ``(dap, n_kg_ha, irrigation_mm)`` on the paper's 25-action grid and, 
 its season gave (:class:`Outcome`) and how it was found (:class:`SearchRecord`).
 
 * :class:`SchedulePolicy` plays a schedule in the environment like any other
-  :class:`~lmag_core.policy.Policy`: on the day before an event's ``dap`` it decides that event's amounts
+  :class:`~lmag_core.env.policy.Policy`: on the day before an event's ``dap`` it decides that event's amounts
   (a decision applies the next day), on every other day nothing.
 * :class:`ScheduleEvaluator` runs a whole season of a schedule as ONE DSSAT run with all its management in
   the FileX, on one long-lived DSSAT batch process. An open-loop schedule does not depend on what the crop
   does, so the day-by-day stepping the environment needs for an agent would only repeat that run in pieces;
   ``tests/test_schedules.py`` checks that both give the same N, W, yield, leaching and returns.
-* Schedules found by ``lmag optimise`` (:mod:`lmag_core.schedule_search`) ship as package data in
-  ``lmag_core/schedules/<site>__<reward>.json``; :func:`load_schedule` and
-  :func:`~lmag_core.catalog.load_policy` take them by the name ``schedule:<site>/<reward>``
+* Schedules found by ``lmag optimise`` (:mod:`lmag_core.policies.schedule_search`) ship as package data in
+  ``lmag_core/policies/schedules/<site>__<reward>.json``; :func:`load_schedule` and
+  :func:`~lmag_core.policies.catalog.load_policy` take them by the name ``schedule:<site>/<reward>``
   (e.g. ``schedule:florida-1982/RF1``), or any schedule JSON file, or a folder holding ``schedule.json``.
 """
 
@@ -30,19 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .actions import IRRIGATION_LEVELS, N_LEVELS
-from .config import JSONConfig
-from .dssat.filex import Management
-from .dssat.sites import WEATHER_MODES, available_sites, get_site
-from .errors import ConfigError, PolicyNotFoundError
-from .policy import Decision
-from .rewards import as_weights
-from .simulator import SeasonSimulator, WeatherSetting
-from .totals import SeasonTotals
-from .variables import scalar
+from lmag_core.config import JSONConfig
+from lmag_core.dssat.filex import Management
+from lmag_core.env.actions import IRRIGATION_LEVELS, N_LEVELS
+from lmag_core.env.policy import Decision
+from lmag_core.env.rewards import as_weights
+from lmag_core.env.simulator import SeasonSimulator, WeatherSetting
+from lmag_core.env.sites import WEATHER_MODES, available_sites, get_site
+from lmag_core.env.totals import SeasonTotals
+from lmag_core.errors import ConfigError, PolicyNotFoundError
+from lmag_core.variables import scalar
 
 SCHEDULE_FILE = "schedule.json"  # the file a folder given as a schedule holds
-SHIPPED_PACKAGE = "lmag_core.schedules"  # package data: <site>__<reward>.json
+SHIPPED_PACKAGE = "lmag_core.policies.schedules"  # package data: <site>__<reward>.json
 NAME_PREFIX = "schedule:"  # "schedule:<site>/<reward>" names a shipped schedule
 MAX_DAP = 300  # the schema's range of dap (variables.py); no maize season here is longer
 PRE_SOWING = 7.0  # CERES-Maize istage before the planting day
@@ -94,7 +94,7 @@ class Outcome(JSONConfig):
 class SearchRecord(JSONConfig):
     """How a search found the schedule: its budget, seed, the code it ran and how long it took."""
 
-    method: str  # e.g. "random+local" (lmag_core.schedule_search)
+    method: str  # e.g. "random+local" (lmag_core.policies.schedule_search)
     budget: int  # DSSAT evaluations allowed
     evaluations: int  # DSSAT evaluations made (fewer than budget if interrupted)
     seed: int
@@ -173,7 +173,7 @@ def next_dap(obs: Mapping[str, np.ndarray]) -> int:
 
 
 class SchedulePolicy:
-    """A :class:`~lmag_core.policy.Policy` that applies a schedule's event on the day whose dap it names."""
+    """A :class:`~lmag_core.env.policy.Policy` that applies a schedule's event on the day whose dap it names."""
 
     def __init__(self, schedule: Schedule, name: str | None = None):
         self.schedule = schedule
@@ -195,11 +195,11 @@ class SchedulePolicy:
 class ScheduleEvaluator:
     """Whole seasons of open-loop schedules on one site and weather: one DSSAT run each, one batch process.
 
-    The season is the environment's (:class:`~lmag_core.simulator.SeasonSimulator`, the same FileX and
+    The season is the environment's (:class:`~lmag_core.env.simulator.SeasonSimulator`, the same FileX and
     controls): an event on dap ``d`` is applied on the planting date + ``d`` days, as
     :class:`SchedulePolicy` applies it in the environment; amounts past the environment's caps are not
     applied, and events after harvest are not either (the season has ended). The season is tallied by
-    :class:`~lmag_core.totals.SeasonTotals` from the days the environment would step (all but the
+    :class:`~lmag_core.env.totals.SeasonTotals` from the days the environment would step (all but the
     simulation start), so N, W, yield, leaching and every return equal those of stepping the environment.
     """
 

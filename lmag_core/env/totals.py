@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.env.rewards import PRESETS, RewardWeights, as_weights
 
 TOTAL_FIELDS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha")
 

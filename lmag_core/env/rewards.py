@@ -10,7 +10,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from .errors import InvalidWeightsError
+from lmag_core.errors import InvalidWeightsError
 
 # A weight above this is no price (the presets' are below 10): beyond it a season's return (yields up to ~3e4
 # kg/ha, amounts up to the caps) would leave the range a Q-network can square in float32 (the TD loss).

@@ -13,8 +13,8 @@ from __future__ import annotations
 import operator
 from dataclasses import dataclass, field
 
-from .policy import Decision
-from .variables import scalar
+from lmag_core.env.policy import Decision
+from lmag_core.variables import scalar
 
 _OPS = {"<": operator.lt, "<=": operator.le, ">=": operator.ge, ">": operator.gt, "==": operator.eq, "!=": operator.ne}
 
@@ -93,7 +93,7 @@ def _holds(cond: list, obs: dict, next_day: bool) -> bool:
 
 @dataclass
 class RulePolicy:
-    """A baseline policy interpreted from its spec; a :class:`~lmag_core.policy.Policy`."""
+    """A baseline policy interpreted from its spec; a :class:`~lmag_core.env.policy.Policy`."""
 
     name: str
     spec: dict

@@ -1,7 +1,7 @@
 """A training session's parts: its vector environments, its learner, and the run folder opened for it.
 
 ``open_run`` makes a new run folder for a config, or opens one to resume (its latest checkpoint restored), and
-holds the folder's lock (:func:`lmag_core.runs.lock`) while training runs. The config, the site and the agent
+holds the folder's lock (:func:`lmag_core.training.runs.lock`) while training runs. The config, the site and the agent
 are built before anything is written, so a bad setting leaves nothing behind (docs/faults.md).
 
 Vector environments: ``n_envs > 1`` runs ``gymnasium.vector.AsyncVectorEnv`` (one subprocess per env, so
@@ -24,19 +24,19 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from lmag_core import runs
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.policy import Agent, make_agent
 from lmag_core.agents.replay import ReplayBuffer
-from lmag_core.checkpoints import TrainState, _check_best, restore
 from lmag_core.errors import ConfigError, LmagError
-from lmag_core.runs import CONFIG_FILE
+from lmag_core.training import runs
+from lmag_core.training.checkpoints import TrainState, _check_best, restore
+from lmag_core.training.runs import CONFIG_FILE
 
 LOG = logging.getLogger("lmag")  # notes (INFO) the lmag command prints; silent in Python by default
 
 
 def _make_env(site: str, weather: str | None, env_mode: str, reward: str, max_episode_steps: int | None) -> gym.Env:
-    from lmag_core.env import DSSATMaizeEnv
+    from lmag_core.env.maize import DSSATMaizeEnv
 
     env = DSSATMaizeEnv(site=site, weather=weather, mode=env_mode, reward=reward)
     if max_episode_steps is not None:

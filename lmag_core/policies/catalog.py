@@ -1,7 +1,7 @@
 """Every policy a name or a folder can refer to: baselines, ``"manual"``, shipped policies, agent and run folders.
 
 ``load_policy`` is what the ``lmag`` command, evaluation, the season stepper and the lab call to turn what a
-user typed into a :class:`~lmag_core.policy.Policy`. Torch is imported only when a folder holds an agent.
+user typed into a :class:`~lmag_core.env.policy.Policy`. Torch is imported only when a folder holds an agent.
 """
 
 from __future__ import annotations
@@ -10,11 +10,12 @@ import os
 from pathlib import Path
 from typing import Any
 
-from . import runs, shipped
-from .arguments import shown
-from .baselines import BASELINES, make_baseline
-from .errors import ConfigError, InvalidPolicyError, PolicyNotFoundError
-from .policy import MANUAL, ManualPolicy, Policy
+from lmag_core.arguments import shown
+from lmag_core.env.baselines import BASELINES, make_baseline
+from lmag_core.env.policy import MANUAL, ManualPolicy, Policy
+from lmag_core.errors import ConfigError, InvalidPolicyError, PolicyNotFoundError
+from lmag_core.policies import shipped
+from lmag_core.training import runs
 
 
 def policy_names() -> list[str]:
@@ -24,13 +25,13 @@ def policy_names() -> list[str]:
 
 def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Policy:
     """A policy from a baseline name, ``"manual"``, a shipped policy's name (``florida-1982/RF1/mlp``, see
-    :mod:`lmag_core.shipped`), an agent folder, a training run folder, or a policy object.
+    :mod:`lmag_core.policies.shipped`), an agent folder, a training run folder, or a policy object.
 
     For a run folder ``which`` picks the ``best`` (default) or ``latest`` checkpoint's agent, whose files are
     checked against the pointer's checksums; a missing or damaged file raises
-    :class:`~lmag_core.runs.RunFileError` naming it. An open-loop schedule (a shipped one by name,
+    :class:`~lmag_core.training.runs.RunFileError` naming it. An open-loop schedule (a shipped one by name,
     ``schedule:<site>/<reward>`` e.g. ``schedule:florida-1982/RF1``, a schedule ``.json`` file, or a folder
-    holding ``schedule.json``) gives a :class:`~lmag_core.schedule.SchedulePolicy`.
+    holding ``schedule.json``) gives a :class:`~lmag_core.policies.schedule.SchedulePolicy`.
     """
     if not isinstance(which, str) or which not in runs.POINTERS:
         raise ConfigError(f"which must be one of {', '.join(map(repr, runs.POINTERS))} (a run's checkpoint), "
@@ -47,7 +48,7 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
         if name:  # the label asked for, as for every other kind of policy
             policy.name = name
         return policy
-    from .schedule import is_schedule_spec, load_schedule_policy
+    from lmag_core.policies.schedule import is_schedule_spec, load_schedule_policy
 
     if is_schedule_spec(spec):
         return load_schedule_policy(spec, name)
@@ -60,7 +61,7 @@ def load_policy(spec: Any, which: str = "best", name: str | None = None) -> Poli
                 f"unknown policy {os.fspath(spec)!r}: not a baseline ({', '.join(BASELINES)}), {MANUAL!r}, "
                 "or an agent or run folder"
             )
-        from .agents.policy import Agent
+        from lmag_core.agents.policy import Agent
 
         if runs.is_agent_folder(path):
             agent = Agent.load(path)

@@ -16,9 +16,9 @@ and sha256, no file more or fewer), loads the folder with :meth:`~lmag_core.agen
 for an LM agent, checks that the user's own copy of the encoder (loaded offline by ``load_encoder``) is the
 one the agent was trained on, by a fingerprint of its frozen weights. Whatever is wrong raises one line
 naming the file (or the encoder) and what to do. ``docs/shipped_policies.md`` explains the format; shipping
-(export, evaluation, size budget, ``lmag ship``) is :mod:`lmag_core.shipping`.
+(export, evaluation, size budget, ``lmag ship``) is :mod:`lmag_core.policies.shipping`.
 
-No torch here until an agent is loaded: :func:`lmag_core.catalog.policy_names` lists the names from the
+No torch here until an agent is loaded: :func:`lmag_core.policies.catalog.policy_names` lists the names from the
 manifest alone.
 """
 
@@ -30,10 +30,10 @@ import json
 import re
 from pathlib import Path
 
-from . import runs
-from .errors import ModelNotAvailableError, UnknownPolicyError
+from lmag_core.errors import ModelNotAvailableError, UnknownPolicyError
+from lmag_core.training import runs
 
-REGISTRY = Path(__file__).resolve().parent / "policies"
+REGISTRY = Path(__file__).resolve().parent  # manifest.json and <site>/<reward>/<agent>/ beside this module
 MANIFEST_FILE = "manifest.json"
 MANIFEST_VERSION = 1
 SIZE_BUDGET_BYTES = 20_000_000  # all of lmag_core/policies, manifest included: a pip install stays small
@@ -106,7 +106,7 @@ def entry(name: str, registry: Path = REGISTRY) -> dict:
 
 def trained_on(name: str, registry: Path = REGISTRY):
     """The :class:`~lmag_core.agents.dqn.DQNConfig` that trained the shipped policy ``name`` (its site, mode, ...)."""
-    from .agents.dqn import DQNConfig
+    from lmag_core.agents.dqn import DQNConfig
 
     return DQNConfig.from_dict(entry(name, registry)["source"]["config"])
 
@@ -169,7 +169,7 @@ def frozen_fingerprint(agent) -> str | None:
 # -- loading ---------------------------------------------------------------------------------------------
 def _encoder_frozen(folder: Path) -> bool:
     """Whether the agent in ``folder`` is an LM agent whose whole encoder is frozen (mode 'frozen')."""
-    from .agents.policy import LM_DIR
+    from lmag_core.agents.policy import LM_DIR
 
     config = Path(folder) / LM_DIR / "config.json"
     try:
@@ -184,8 +184,8 @@ def load(name: str, registry: Path = REGISTRY, label: str | None = None):
     Files are checked against the manifest first; an LM agent's encoder is loaded offline from the user's
     copy and checked against the recorded fingerprint.
     """
-    from .agents.lm_models import shared_frozen_encoders
-    from .agents.policy import Agent
+    from lmag_core.agents.lm_models import shared_frozen_encoders
+    from lmag_core.agents.policy import Agent
 
     folder = verify(name, registry)
     # a wholly frozen encoder is only read: every such policy in the process shares one copy of it

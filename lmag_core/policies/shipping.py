@@ -1,4 +1,4 @@
-"""Shipping a trained agent into the registry of :mod:`lmag_core.shipped`, with its results row (``lmag ship``).
+"""Shipping a trained agent into the registry of :mod:`lmag_core.policies.shipped`, with its results row (``lmag ship``).
 
     lmag ship runs/learning_curves/florida-1982__mlp__0 --name florida-1982/RF1/mlp \\
         --command "python benchmarks/learning_curves.py" --commit b2f5703
@@ -29,13 +29,14 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import runs, shipped
-from .errors import ShippingError
+from lmag_core.errors import ShippingError
+from lmag_core.policies import shipped
+from lmag_core.report import short_commit
+from lmag_core.training import runs
 
 RESULT_FIELDS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "return",
                  "RF1", "RF2", "RF3", "RF4", "RF5", "steps")
@@ -58,8 +59,8 @@ class Source:
 # -- 1. the source ---------------------------------------------------------------------------------------
 def find_source(source: str | Path, which: str = "best", config=None) -> Source:
     """The agent folder of a run (``which`` checkpoint) or an agent folder, with its training config."""
-    from .agents.dqn import DQNConfig
-    from .training import read_config
+    from lmag_core.agents.dqn import DQNConfig
+    from lmag_core.training.loop import read_config
 
     path = Path(source)
     if runs.is_run_folder(path):
@@ -194,8 +195,8 @@ def check_budget(registry: Path, name: str, manifest: dict, new_bytes: int, budg
 # -- 5. the results row ----------------------------------------------------------------------------------
 def evaluation_settings(config) -> dict:
     """Where the results row is measured: the run's site on its default weather, reward and control mode."""
-    from .dssat.sites import get_site
-    from .evaluation import ACTING_THREADS
+    from lmag_core.agents.policy import ACTING_THREADS
+    from lmag_core.env.sites import get_site
 
     return {"site": config.site, "weather": get_site(config.site).default_weather, "mode": config.env_mode,
             "reward": config.reward, "seed": EVAL_SEED, "episodes": 1,
@@ -204,11 +205,12 @@ def evaluation_settings(config) -> dict:
 
 def season_row(policy, evaluation: dict) -> dict:
     """The greedy season ``evaluation`` describes: N, irrigation, yield, leaching, return (and RF1-RF5)."""
-    from .evaluation import evaluate, one_torch_thread
+    from lmag_core.agents.policy import one_torch_thread
+    from lmag_core.env.play import play
 
     settings = {k: v for k, v in evaluation.items() if k != "torch_threads"}
     with one_torch_thread():
-        result = evaluate(policy, **settings)
+        result = play(policy, **settings)
     row = result.episodes.iloc[0]
     return {k: int(row[k]) if k == "steps" else float(row[k]) for k in RESULT_FIELDS}
 
@@ -219,16 +221,6 @@ def reproduce(name: str, registry: Path = shipped.REGISTRY) -> dict:
 
 
 # -- 6. ship ---------------------------------------------------------------------------------------------
-def checkout_commit() -> str | None:
-    """The short commit of the lmag checkout, if it is one (what trained a run made from it)."""
-    try:
-        out = subprocess.run(["git", "-C", str(Path(__file__).parent), "rev-parse", "--short", "HEAD"],
-                             capture_output=True, text=True, timeout=10, check=True)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
-
-
 def ship(source: str | Path, name: str, command: str | None = None, *, commit: str | None = None,
          which: str = "best", config=None, note: str | None = None, replace: bool = False,
          registry: str | Path = shipped.REGISTRY, budget: int = shipped.SIZE_BUDGET_BYTES) -> dict:
@@ -237,7 +229,7 @@ def ship(source: str | Path, name: str, command: str | None = None, *, commit: s
     ``command``: what trained it (default ``lmag train --config`` with the config the record keeps);
     ``commit``: the lmag commit that trained it (runs do not record one; default: this checkout's HEAD).
     """
-    from .agents.policy import Agent
+    from lmag_core.agents.policy import Agent
 
     registry = Path(registry)
     src = find_source(source, which, config)
@@ -272,7 +264,7 @@ def ship(source: str | Path, name: str, command: str | None = None, *, commit: s
             "source": {
                 "run": os.fspath(src.run_dir) if src.run_dir is not None else None,
                 "checkpoint": src.checkpoint, "run_id": src.run_id,
-                "commit": commit or checkout_commit(),
+                "commit": commit or short_commit(),
                 "commit_from": "given when shipped" if commit else "HEAD of the checkout that shipped it",
                 "config": src.config.to_dict(),
             },

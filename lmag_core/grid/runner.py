@@ -1,7 +1,7 @@
 """Run an experiment grid on Ray, one task per cell; read its state; write its table (``lmag experiment``).
 
-The grid is data (:mod:`lmag_core.grid`: ``experiments/<name>.toml``); one cell's work is
-:func:`lmag_core.cell.run_cell`. :func:`run_grid` sends every cell that has no ``result.json`` as a Ray task
+The grid is data (:mod:`lmag_core.grid.spec`: ``experiments/<name>.toml``); one cell's work is
+:func:`lmag_core.grid.cell.run_cell`. :func:`run_grid` sends every cell that has no ``result.json`` as a Ray task
 (``num_cpus`` each, one by default) to a local Ray started with this machine's CPUs, or to a running cluster
 (``address``). A task whose worker dies is run again once (Ray's ``max_retries``) and resumes from the
 cell's latest checkpoint; a grid killed as a whole is continued by the next ``run``. Run folders are
@@ -24,12 +24,20 @@ from pathlib import Path
 
 import pandas as pd
 
-from lmag_core import runs
-from lmag_core.cell import RESULT_FILE, STATES, CellStatus, cell_status, read_result, record_failure, run_cell
+from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError, LmagError
-from lmag_core.evaluation import to_markdown
-from lmag_core.grid import ROOT, Cell, Grid, load_grid
-from lmag_core.rewards import PRESETS
+from lmag_core.grid.cell import (
+    RESULT_FILE,
+    STATES,
+    CellStatus,
+    cell_status,
+    read_result,
+    record_failure,
+    run_cell,
+)
+from lmag_core.grid.spec import ROOT, Cell, Grid, load_grid
+from lmag_core.report import fmt, to_markdown
+from lmag_core.training import runs
 
 RUNS = ROOT / "runs" / "experiments"
 RESULTS = ROOT / "results" / "experiments"
@@ -60,7 +68,7 @@ def run_grid(grid: Grid, runs_dir: str | Path = RUNS, *, address: str | None = N
     (``state``, ``error``).
 
     Writes the grid's table to ``results_dir`` when every cell of the grid is done (None: no table). The grid's
-    folder is locked for the whole run (:func:`lmag_core.runs.lock`): a second run of the grid while this one runs
+    folder is locked for the whole run (:func:`lmag_core.training.runs.lock`): a second run of the grid while this one runs
     is refused with a RunLockedError naming this one's process and command.
     """
     runs_dir = Path(runs_dir).resolve()  # a worker's working folder is not ours
@@ -166,13 +174,10 @@ def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
 def _outcome_line(cell: Cell, outcome: dict) -> str:
     if outcome["state"] == "done":
         m = outcome["metrics"]
-        return (f"done     {cell.id}: return {_fmt(m['return'])}, yield {_fmt(m['yield_kg_ha'])} kg/ha, "
+        return (f"done     {cell.id}: return {fmt(m['return'])}, yield {fmt(m['yield_kg_ha'])} kg/ha, "
                 f"{outcome['seasons']} seasons, {outcome['wall_s'] / 60:.1f} min")
     return f"{outcome['state']:<8} {cell.id}: {outcome.get('error', '')}"
 
-
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f}"
 
 
 # -- status ---------------------------------------------------------------------------------------------
@@ -189,11 +194,11 @@ def grid_status(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
         if cell.id in kept:
             row = kept[cell.id]
             s = CellStatus("done", int(row["seasons"]), None,
-                           f"evaluation return {_fmt(row['return'])} after {int(row['seasons'])} seasons, "
+                           f"evaluation return {fmt(row['return'])} after {int(row['seasons'])} seasons, "
                            f"recorded in {_shown_path(Path(results_dir) / (grid.name + '.csv'))} (no run folder here)")
         else:
             s = cell_status(folder)
-        lines.append(f"{s.state:<8} {cell.id:<{width}}  {s.seasons:>5} seasons  best return {_fmt(s.best_return):>8}"
+        lines.append(f"{s.state:<8} {cell.id:<{width}}  {s.seasons:>5} seasons  best return {fmt(s.best_return):>8}"
                      + (f"  {s.detail}" if s.detail else ""))
     return lines
 

@@ -1,12 +1,8 @@
-"""The project's measured results (``results/`` beside the package in a checkout), and the paper's, read as tables.
+"""The paper's Tables 2 and 3 as reported, and ours beside them.
 
-``benchmarks/learning_curves.py`` writes ``results/learning_curves/``: ``curves.csv`` (one row per greedy
-evaluation: agent, site, seed, seasons, minutes, return, ...) and ``references.csv`` (per site: the
-baseline's return and the best open-loop schedule's, the lines a learning curve is read against).
-:func:`run_curve` (:func:`run_curves`) reads any run folder's curve in the same columns (a short run in class has only its
-training seasons). ``results/paper/`` holds the paper's reported Tables 2 and 3 (:func:`paper_tables`);
-``lmag experiment table <grid>`` writes ``results/experiments/<grid>.csv`` (:func:`experiment_table`);
-:func:`beside_paper` puts the paper's rows of a site and ours in one table.
+``results/paper/`` holds the paper's reported Tables 2 and 3 (:func:`paper_tables`); ``lmag experiment table
+<grid>`` writes ``results/experiments/<grid>.csv`` (:func:`experiment_table`); :func:`beside_paper` puts the
+paper's rows of a site and ours in one table.
 
 ``benchmarks/paper_tables.py`` writes ``results/tables/<site>.csv`` and ``.md``: the paper's Tables 2 and 3
 from this project's policies, one fixed-weather greedy season each of the site's baselines, every shipped
@@ -17,94 +13,81 @@ reads them back (or evaluates them again, ``live=True``).
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
-from . import runs, shipped
-from .baselines import BASELINES
-from .dssat.sites import get_site
-from .rewards import PRESETS
-from .schedule import load_schedule, shipped_schedules
-
-RESULTS = Path(__file__).resolve().parents[1] / "results"
-LEARNING_CURVES = RESULTS / "learning_curves"
-PAPER = RESULTS / "paper"
-EXPERIMENTS = RESULTS / "experiments"  # lmag_core.experiments writes here (its RESULTS)
-GENERALISATION = RESULTS / "generalisation"  # benchmarks/generalisation.py writes here
-CURVE_COLUMNS = ("agent", "site", "seed", "seasons", "minutes", "return")
-CURVE_TOTALS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha")  # also in a run's curve when its log has them
-REFERENCE_COLUMNS = ("site", "reward", "baseline", "baseline_return", "best_schedule_return")
-GENERALISATION_METRICS = ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")
-# results/paper/tables_2_3.csv: one row per policy the paper reports, scored under every preset
-PAPER_COLUMNS = ("site", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS)
-# beside_paper: where a row comes from first, then the paper's columns (the paper reports no leaching)
-COMPARISON_COLUMNS = ("source", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
-                      *PRESETS)
-PAPER_TABLE = {"florida-1982": "Table 2", "zaragoza-1995": "Table 3"}  # the paper's table of each case study
-PAPER_SOURCE = "paper (Gym-DSSAT)"
-LIVE_SOURCE = "ours: evaluated now"
-TABLE_SOURCE = "ours: results/tables"  # the committed tables benchmarks/paper_tables.py writes
-TABLES = RESULTS / "tables"
-# results/tables/<site>.csv: one row per policy; trained_on is "" for a baseline
-TABLE_COLUMNS = ("policy", "kind", "trained_on", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha",
-                 *PRESETS)
-KINDS = ("baseline", "mlp", "lm", "schedule-search")
-NOT_TRAINED = "not trained yet"  # beside_paper's row for a paper cell we have no policy of
-# gym-dssat-expert replays the dates of UFGA8201's irrigated high-N treatment: a Gainesville 1982 calendar,
-# no management for another experiment's planting date and climate (Zaragoza plants in May, on a dry site)
-BASELINE_EXPERIMENTS = {"gym-dssat-expert": "UFGA8201"}
+from lmag_core.env.baselines import BASELINES
+from lmag_core.env.rewards import PRESETS
+from lmag_core.env.sites import get_site
+from lmag_core.policies import shipped
+from lmag_core.policies.schedule import load_schedule, shipped_schedules
+from lmag_core.report import short_commit, to_markdown
+from lmag_core.results.measured import (
+    BASELINE_EXPERIMENTS,
+    COMPARISON_COLUMNS,
+    KINDS,
+    LIVE_SOURCE,
+    NOT_TRAINED,
+    PAPER,
+    PAPER_SOURCE,
+    PAPER_TABLE,
+    TABLE_COLUMNS,
+    TABLE_SOURCE,
+    TABLES,
+    experiment_table,
+    paper_tables,
+)
+from lmag_core.training import runs
 
 
-def learning_curves(site: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(curves, references) of the committed learning curves, optionally of one site; empty where none."""
-    tables = {"curves.csv": CURVE_COLUMNS, "references.csv": REFERENCE_COLUMNS}
-    curves, references = (pd.read_csv(LEARNING_CURVES / name) if (LEARNING_CURVES / name).is_file()
-                          else pd.DataFrame(columns=list(columns)) for name, columns in tables.items())
-    if site is not None:
-        curves, references = curves[curves["site"] == site], references[references["site"] == site]
-    return curves, references
+def _trained_as(label: str) -> tuple[str, str]:
+    """(reward trained on, agent kind) of one of our table's row labels, as the paper's columns say them."""
+    if shipped.looks_like_name(label):
+        _, reward, agent = label.split("/")
+        return reward, agent.split("-")[0]  # 'lm-topk' is an lm agent
+    return ("", "baseline") if label in BASELINES else ("", "")
 
 
-def generalisation_summary(seasons: pd.DataFrame, training_year: int = 1982) -> pd.DataFrame:
-    """Mean and std (population) of return, N, W and yield per policy on each weather set of ``seasons``.
+def beside_paper(site: str, ours: pd.DataFrame, experiment: pd.DataFrame | None = None,
+                 grid: str = "paper_tables", source: str = LIVE_SOURCE, mark_missing: bool = False) -> pd.DataFrame:
+    """The paper's rows of ``site`` and ours in one table (:data:`COMPARISON_COLUMNS`), ordered by reward trained.
 
-    ``seasons``: one row per policy and greedy season (``benchmarks/generalisation.py``'s ``seasons.csv``:
-    policy, weather ``historical`` or ``generated``, year, return, n_kg_ha, ...). The sets: ``held-out
-    years`` (historical years but ``training_year``), ``generated (N)`` and ``training_year`` itself.
+    ``ours`` is a :func:`policy_tables` table (its ``trained_on`` and ``kind`` say the reward and agent), a
+    :func:`lmag_core.season.score_policies` table (its baseline and shipped names tell them) or both stacked,
+    its rows labelled ``source`` unless it has a ``source`` column of its own; ``experiment`` an
+    :func:`experiment_table` (its done cells of ``site``). Rows are grouped as the paper's tables are: the
+    baselines first, then per preset RF1..RF5 the paper's MLP and LM rows, then ours (MLP before LM, as the
+    paper's, then schedule-search). ``mark_missing`` adds, for each of the paper's trained rows that none of
+    ours matches (same reward and agent), a row :data:`NOT_TRAINED` of ``source`` without numbers.
     """
-    generated = seasons[seasons["weather"] == "generated"]
-    n_generated = generated.groupby("policy").size().max() if len(generated) else 0
-    sets = {
-        "held-out years": seasons[(seasons["weather"] == "historical") & (seasons["year"] != training_year)],
-        f"generated ({n_generated})": generated,
-        str(training_year): seasons[(seasons["weather"] == "historical") & (seasons["year"] == training_year)],
-    }
-    rows = []
-    for set_name, frame in sets.items():
-        for policy, group in frame.groupby("policy", sort=False):
-            row = {"weather": set_name, "policy": policy, "seasons": len(group)}
-            for col in GENERALISATION_METRICS:
-                row[col] = float(group[col].mean())
-                row[f"{col}_std"] = float(group[col].std(ddof=0))
-            rows.append(row)
-    return pd.DataFrame(rows)
+    frames = [paper_tables(site).assign(source=PAPER_SOURCE)]
+    ours = ours if "source" in ours.columns else ours.assign(source=source)
+    # what a row does not say (a score_policies row, or the whole table) its label tells
+    told = pd.DataFrame([_trained_as(str(label)) for label in ours["policy"]], index=ours.index,
+                        columns=["trained_on", "kind"])
+    said = ours.reindex(columns=["trained_on", "kind"]).fillna(told)
+    frames.append(ours.assign(reward_trained=said["trained_on"], agent=said["kind"]))
+    if experiment is not None and len(experiment):
+        done = experiment[(experiment["state"] == "done") & (experiment["site"] == site)]
+        frames.append(done.assign(source=f"ours: {grid} grid", policy=done["cell"], reward_trained=done["reward"]))
+    if mark_missing:
+        cell = ["reward_trained", "agent"]  # a paper row's cell: the reward it was trained on, its agent
+        have = {tuple(c) for f in frames[1:] for c in f[cell].itertuples(index=False)}
+        trained = frames[0].loc[frames[0]["agent"] != "baseline", cell]
+        missing = trained[[tuple(c) not in have for c in trained.itertuples(index=False)]]
+        frames.append(missing.assign(source=source, policy=NOT_TRAINED))
+    table = pd.concat([f.reindex(columns=list(COMPARISON_COLUMNS)) for f in frames], ignore_index=True)
+    orders = {"reward_trained": ["", *PRESETS], "source": [PAPER_SOURCE, LIVE_SOURCE, TABLE_SOURCE],
+              "agent": ["baseline", "mlp", "lm", "schedule-search"]}
+    key = pd.DataFrame({column: table[column].map(lambda v, o=order: o.index(v) if v in o else len(o))
+                        for column, order in orders.items()})
+    return table.loc[key.sort_values(list(orders), kind="stable").index].reset_index(drop=True)
 
 
-def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, pd.DataFrame] | None:
-    """(seasons, summary) of the committed generalisation study, or None when it is not written."""
-    folder = Path(folder)
-    if not (folder / "seasons.csv").is_file():
-        return None
-    return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
-
-
-# Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, a grid's cell (results/experiments/<grid>.csv)
-# or a row of results/tables/florida-1982.csv; then the paper's row
 LM_CELL = "florida-1982__RF1__lm{}__seed0"  # the ablations grid's LM cells: the lab recipe, 60 minutes
 OLD_MLP_CELL = "florida-1982__RF1__mlp{}__seed0"  # the ablations_mlp grid's: the recipe before demonstrations
 TABLE4_ROWS = (  # (agent, fertilization, irrigation, source): who decides each input
@@ -173,102 +156,6 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
             table5.reindex(columns=["agent", "paper_architecture", *ABLATION_COLUMNS]))
 
 
-def run_curve(run_dir: str | Path) -> pd.DataFrame:
-    """A run folder's learning curve in :data:`CURVE_COLUMNS` plus ``curve``: what its ``return`` is.
-
-    ``curve`` is ``"greedy"`` for the run's greedy evaluations (``evaluations.jsonl``, as in ``curves.csv``) or,
-    for a run too short to have any, ``"training"``: the return of each training season (``episodes.jsonl``,
-    ε-greedy, so not comparable point for point with a greedy curve). ``minutes`` is training wall time,
-    ``seasons`` the seasons trained so far; :data:`CURVE_TOTALS` follow ``return`` where the log has them.
-    Empty (with the columns) when the run has logged nothing yet.
-    """
-    run_dir = Path(run_dir)
-    config = json.loads((run_dir / runs.CONFIG_FILE).read_text())
-    rows, curve, seasons = runs.read_log(run_dir, runs.EVAL_LOG), "greedy", "episodes_done"
-    if not rows:
-        rows, curve = runs.read_log(run_dir, runs.EPISODE_LOG), "training"
-    frame = pd.DataFrame(rows)
-    columns = [*CURVE_COLUMNS, "curve"]
-    if frame.empty:
-        return pd.DataFrame(columns=columns)
-    if curve == "training":
-        # episode i is the (i+1)-th finished season; the training log's return is under the training reward
-        frame = frame.sort_values("episode").assign(episodes_done=lambda f: f["episode"] + 1)
-    columns[-1:-1] = [c for c in CURVE_TOTALS if c in frame]  # the season's inputs and yield, where logged
-    return frame.assign(agent=config["agent"], site=config["site"], seed=config["seed"],
-                        seasons=frame[seasons], minutes=frame["elapsed_s"] / 60, curve=curve)[columns]
-
-
-def run_curves(run_dirs: Iterable[str | Path]) -> pd.DataFrame:
-    """:func:`run_curve` of several run folders, in one table."""
-    frames = [run_curve(d) for d in run_dirs]
-    frames = [f for f in frames if len(f)]
-    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=[*CURVE_COLUMNS, "curve"])
-
-
-def paper_tables(site: str | None = None) -> pd.DataFrame:
-    """The paper's Tables 2 (florida-1982) and 3 (zaragoza-1995) as reported (``results/paper/tables_2_3.csv``).
-
-    Columns :data:`PAPER_COLUMNS`: ``policy`` is the paper's row label, ``reward_trained`` the preset it was
-    trained on ("" for the empirical baseline), ``agent`` ``mlp``, ``lm`` or ``baseline``; irrigation in mm
-    (the paper's L/m²). Measured on Gym-DSSAT's DSSAT build: see ``results/paper/README.md``.
-    """
-    table = pd.read_csv(PAPER / "tables_2_3.csv", dtype={"reward_trained": str}).fillna({"reward_trained": ""})
-    if site is not None:
-        table = table[table["site"] == site].reset_index(drop=True)
-    return table[list(PAPER_COLUMNS)].astype({c: float for c in PAPER_COLUMNS[4:]})
-
-
-def experiment_table(grid: str = "paper_tables", results_dir: str | Path = EXPERIMENTS) -> pd.DataFrame | None:
-    """``results/experiments/<grid>.csv`` (``lmag experiment table <grid>``: one row per cell), or None if not written."""
-    path = Path(results_dir) / f"{grid}.csv"
-    return pd.read_csv(path) if path.is_file() else None
-
-
-def _trained_as(label: str) -> tuple[str, str]:
-    """(reward trained on, agent kind) of one of our table's row labels, as the paper's columns say them."""
-    if shipped.looks_like_name(label):
-        _, reward, agent = label.split("/")
-        return reward, agent.split("-")[0]  # 'lm-topk' is an lm agent
-    return ("", "baseline") if label in BASELINES else ("", "")
-
-
-def beside_paper(site: str, ours: pd.DataFrame, experiment: pd.DataFrame | None = None,
-                 grid: str = "paper_tables", source: str = LIVE_SOURCE, mark_missing: bool = False) -> pd.DataFrame:
-    """The paper's rows of ``site`` and ours in one table (:data:`COMPARISON_COLUMNS`), ordered by reward trained.
-
-    ``ours`` is a :func:`policy_tables` table (its ``trained_on`` and ``kind`` say the reward and agent), a
-    :func:`lmag_core.season.score_policies` table (its baseline and shipped names tell them) or both stacked,
-    its rows labelled ``source`` unless it has a ``source`` column of its own; ``experiment`` an
-    :func:`experiment_table` (its done cells of ``site``). Rows are grouped as the paper's tables are: the
-    baselines first, then per preset RF1..RF5 the paper's MLP and LM rows, then ours (MLP before LM, as the
-    paper's, then schedule-search). ``mark_missing`` adds, for each of the paper's trained rows that none of
-    ours matches (same reward and agent), a row :data:`NOT_TRAINED` of ``source`` without numbers.
-    """
-    frames = [paper_tables(site).assign(source=PAPER_SOURCE)]
-    ours = ours if "source" in ours.columns else ours.assign(source=source)
-    # what a row does not say (a score_policies row, or the whole table) its label tells
-    told = pd.DataFrame([_trained_as(str(label)) for label in ours["policy"]], index=ours.index,
-                        columns=["trained_on", "kind"])
-    said = ours.reindex(columns=["trained_on", "kind"]).fillna(told)
-    frames.append(ours.assign(reward_trained=said["trained_on"], agent=said["kind"]))
-    if experiment is not None and len(experiment):
-        done = experiment[(experiment["state"] == "done") & (experiment["site"] == site)]
-        frames.append(done.assign(source=f"ours: {grid} grid", policy=done["cell"], reward_trained=done["reward"]))
-    if mark_missing:
-        cell = ["reward_trained", "agent"]  # a paper row's cell: the reward it was trained on, its agent
-        have = {tuple(c) for f in frames[1:] for c in f[cell].itertuples(index=False)}
-        trained = frames[0].loc[frames[0]["agent"] != "baseline", cell]
-        missing = trained[[tuple(c) not in have for c in trained.itertuples(index=False)]]
-        frames.append(missing.assign(source=source, policy=NOT_TRAINED))
-    table = pd.concat([f.reindex(columns=list(COMPARISON_COLUMNS)) for f in frames], ignore_index=True)
-    orders = {"reward_trained": ["", *PRESETS], "source": [PAPER_SOURCE, LIVE_SOURCE, TABLE_SOURCE],
-              "agent": ["baseline", "mlp", "lm", "schedule-search"]}
-    key = pd.DataFrame({column: table[column].map(lambda v, o=order: o.index(v) if v in o else len(o))
-                        for column, order in orders.items()})
-    return table.loc[key.sort_values(list(orders), kind="stable").index].reset_index(drop=True)
-
-
 # -- the paper's Tables 2 and 3 from our policies (results/tables/<site>.csv, .md) -------------------------
 @dataclass(frozen=True)
 class TablePolicy:
@@ -295,14 +182,6 @@ def _count(value: int | None) -> str:
     return "" if value is None else str(value)
 
 
-def _short(commit: str | None) -> str:
-    """``d23ed4ad…-dirty`` as ``d23ed4a-dirty``: the length ``git rev-parse --short`` gives here."""
-    if not commit:
-        return ""
-    head, dirty, _ = commit.partition("-dirty")
-    return head[:7] + dirty
-
-
 def table_baselines(site: str) -> list[str]:
     """The baselines of a site's table: its empirical baseline, those made for its experiment, then null."""
     spec = get_site(site)
@@ -322,7 +201,7 @@ def table_policies(site: str) -> list[TablePolicy]:
             rows.append(TablePolicy(name, record["kind"], reward, mode=record["evaluation"]["mode"],
                                     seasons_trained=record["seasons_trained"],
                                     seed=record["source"]["config"]["seed"],
-                                    commit=_short(record["source"].get("commit")), note=record["agent"]))
+                                    commit=short_commit(record["source"].get("commit")), note=record["agent"]))
     for name in shipped_schedules():
         schedule = load_schedule(name)
         if schedule.site == site:
@@ -333,7 +212,7 @@ def table_policies(site: str) -> list[TablePolicy]:
             rows.append(TablePolicy(name, "schedule-search", schedule.reward,
                                     search_budget=search.budget if search else None,
                                     seed=search.seed if search else None,
-                                    commit=_short(search.commit) if search else "", note=note))
+                                    commit=short_commit(search.commit) if search else "", note=note))
 
     presets, kinds = list(PRESETS), list(KINDS)
 
@@ -348,15 +227,13 @@ def evaluate_policy_table(site: str, seed: int = 0, only: Sequence[str] | None =
     """One greedy season on ``site``'s default (fixed) weather of each :func:`table_policies` row (``only``:
     those names), in :data:`TABLE_COLUMNS`. ~20 s for florida-1982's ten policies on a 2-core CPU.
 
-    Agents act on one torch thread, as their manifest rows were measured (``evaluation.one_torch_thread``):
+    Agents act on one torch thread, as their manifest rows were measured (``agents.policy.one_torch_thread``):
     an agent acts on one state a day, and more threads only contend with DSSAT's processes.
     """
     from contextlib import nullcontext
 
-    from .evaluation import (
-        evaluate,
-        one_torch_thread,  # imports torch when entered: only for an agent
-    )
+    from lmag_core.agents.policy import one_torch_thread
+    from lmag_core.evaluation import evaluate
 
     rows = []
     for row in table_policies(site):
@@ -407,7 +284,6 @@ def table_summary(table: pd.DataFrame) -> list[str]:
 
 def _markdown(table: pd.DataFrame) -> str:
     """A GitHub Markdown table; numbers to one decimal, blanks where there are none."""
-    from .evaluation import to_markdown
 
     shown = table.copy()
     for column in shown.columns:
@@ -455,7 +331,7 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
         grid = experiment_table(name)
         done = grid.loc[grid["state"] == "done"] if grid is not None else grid
         made.append(f"`lmag experiment run {name}` (experiments/{name}.toml), commits "
-                    f"{', '.join(sorted({_short(c) for c in done['commit']}))}" if done is not None and len(done)
+                    f"{', '.join(sorted({short_commit(c) for c in done['commit']}))}" if done is not None and len(done)
                     else f"`{name}` not run yet")
     lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
              *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {'; '.join(made)}", "",

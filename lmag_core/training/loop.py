@@ -1,19 +1,19 @@
 """Train a DQN agent on DSSAT, read top to bottom: run folder -> envs -> agent -> loop -> logs and checkpoints.
 
-``train(config, out)`` makes a run folder (layout in :mod:`lmag_core.runs`); ``train(resume=run_dir)``
+``train(config, out)`` makes a run folder (layout in :mod:`lmag_core.training.runs`); ``train(resume=run_dir)``
 continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 
 1. **collect**: one ε-greedy action per environment, from one Q-network forward for all of them (in the
    first ``demo_seasons`` seasons, a baseline's noised action instead: :mod:`lmag_core.agents.demonstrations`);
 2. **store**: each environment's (n-step) transition in the replay buffer (those ending at harvest
-   ``terminal_repeats`` times), and the step in its :class:`~lmag_core.totals.SeasonTotals`; at harvest, each
+   ``terminal_repeats`` times), and the step in its :class:`~lmag_core.env.totals.SeasonTotals`; at harvest, each
    of the season's rows gets its observed return to the end (:class:`~lmag_core.agents.replay.SeasonReturns`);
 3. **update**: a TD update every ``train_frequency`` environment steps, a target sync every
    ``target_network_frequency``; done while the environment workers step (``step_async`` → updates →
    ``step_wait``), so DSSAT and the learner run at once, and the updates after a step sample the replay
    without that step's transitions;
 4. **log and evaluate**: a row per finished season in ``episodes.jsonl``; every ``eval_every`` seasons a
-   snapshot of the agent goes to a greedy evaluation in its own process (:mod:`lmag_core.evaluator`), whose
+   snapshot of the agent goes to a greedy evaluation in its own process (:mod:`lmag_core.training.evaluator`), whose
    row reaches ``evaluations.jsonl`` (and the callback) a few seasons later;
 5. **checkpoint**: 'best' when the score (greedy return, or the training return without evaluations) beats
    the best so far, with the weights that were evaluated; 'latest' (resumable: networks, optimiser, replay,
@@ -22,8 +22,8 @@ continues from its latest checkpoint. The loop is CleanRL's, in named steps:
 A non-finite reward or loss stops the run with :class:`~lmag_core.errors.TrainingDivergedError` naming the
 season; the latest checkpoint, written before, still resumes.
 
-Checkpoints (what one holds, restoring from it) are :mod:`lmag_core.checkpoints`; the run folder opened,
-locked and its learner built, :mod:`lmag_core.sessions`; exploration, :mod:`lmag_core.agents.exploration`.
+Checkpoints (what one holds, restoring from it) are :mod:`lmag_core.training.checkpoints`; the run folder opened,
+locked and its learner built, :mod:`lmag_core.training.sessions`; exploration, :mod:`lmag_core.agents.exploration`.
 On resume the logs are cut back to the episodes the checkpoint had seen, so every episode appears exactly
 once. Seasons in progress at the kill are replayed from a fresh reset (the environments are reseeded from the
 episode count), so a resumed run is a valid continuation but not bit-identical to an uninterrupted one.
@@ -42,19 +42,19 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from lmag_core import runs
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
 from lmag_core.agents.exploration import omit_applications, random_actions, select_actions
 from lmag_core.agents.policy import split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer, SeasonReturns
-from lmag_core.checkpoints import TrainState, load_checkpoint, restore, save_checkpoint
+from lmag_core.env.rewards import PRESETS
+from lmag_core.env.totals import SeasonTotals, info_at
 from lmag_core.errors import TrainingDivergedError
-from lmag_core.evaluator import BackgroundEvaluator
-from lmag_core.rewards import PRESETS
-from lmag_core.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
-from lmag_core.sessions import Learner, build_agent, make_vector_env, open_run, read_config
-from lmag_core.totals import SeasonTotals, info_at
+from lmag_core.training import runs
+from lmag_core.training.checkpoints import TrainState, load_checkpoint, restore, save_checkpoint
+from lmag_core.training.evaluator import BackgroundEvaluator
+from lmag_core.training.runs import CONFIG_FILE, EPISODE_LOG, EVAL_LOG, checkpoint_dir, read_log
+from lmag_core.training.sessions import Learner, build_agent, make_vector_env, open_run, read_config
 
 RESEED_STRIDE = 7919  # environment seeds after a resume: seed + stride * episodes_done
 TRAINING_RETURN = "return"  # the name of the training reward's total in a season's tally

@@ -4,7 +4,7 @@ Every ``eval_every`` seasons the loop hands this process a snapshot of the agent
 (:meth:`~lmag_core.agents.policy.Agent.snapshot`) and goes on training; the process plays the evaluation
 seasons (its own DSSAT runs and, for an LM agent, its own copy of the frozen encoder) and sends back the row
 that :func:`greedy_row` writes. The row is the one an evaluation in the learner would give: the same weights,
-the same seeds and one torch thread (``evaluation.ACTING_THREADS``), and features that do not depend on the
+the same seeds and one torch thread (``agents.policy.ACTING_THREADS``), and features that do not depend on the
 batch they are computed in. The learner keeps each snapshot until its row is back, so the 'best' checkpoint
 holds the weights that were evaluated, and a 'latest' checkpoint saves the snapshots still out
 (:data:`PENDING_FILE`), which a resume evaluates again.
@@ -38,12 +38,13 @@ class EvaluatorError(LmagError):
 
 def greedy_row(agent, config, episodes_done: int, elapsed_s: float) -> dict:
     """evaluate: greedy return under the training reward (mean over ``eval_episodes``), as an evaluations.jsonl row."""
-    from lmag_core.evaluation import evaluate, one_torch_thread
+    from lmag_core.agents.policy import one_torch_thread
+    from lmag_core.env.play import play
 
     with one_torch_thread():
-        result = evaluate(agent, site=config.site, weather=config.weather, episodes=config.eval_episodes,
-                          seed=config.eval_seed, reward=config.reward, mode=config.env_mode,
-                          max_episode_steps=config.max_episode_steps)
+        result = play(agent, site=config.site, weather=config.weather, episodes=config.eval_episodes,
+                      seed=config.eval_seed, reward=config.reward, mode=config.env_mode,
+                      max_episode_steps=config.max_episode_steps)
     means = result.summary.loc["mean"].to_dict()
     return {"episode": episodes_done - 1, "episodes_done": episodes_done, "elapsed_s": elapsed_s,
             **{k: float(v) for k, v in means.items()}}
@@ -75,7 +76,7 @@ def _serve(conn_in: Connection, conn_out: Connection) -> None:
 class BackgroundEvaluator:
     """Evaluations in flight for one training session: ``submit`` a snapshot, ``done`` collects the rows.
 
-    The process is ``python -m lmag_core.evaluator`` on two pipes, not a multiprocessing child: a script that
+    The process is ``python -m lmag_core.training.evaluator`` on two pipes, not a multiprocessing child: a script that
     calls ``train`` without a ``__main__`` guard would otherwise be imported again in it.
     """
 
@@ -83,9 +84,9 @@ class BackgroundEvaluator:
         to_child, from_parent = os.pipe()
         to_parent, from_child = os.pipe()
         env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[1])  # this lmag_core, wherever it is imported from
+        root = str(Path(__file__).resolve().parents[2])  # this lmag_core, wherever it is imported from
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-        self._process = subprocess.Popen([sys.executable, "-m", "lmag_core.evaluator", str(to_child), str(from_child)],
+        self._process = subprocess.Popen([sys.executable, "-m", "lmag_core.training.evaluator", str(to_child), str(from_child)],
                                          pass_fds=(to_child, from_child), env=env, stdin=subprocess.DEVNULL)
         os.close(to_child)
         os.close(from_child)

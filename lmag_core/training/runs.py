@@ -26,7 +26,7 @@ and ``os.replace``d, so a kill at any moment leaves the previous checkpoint usab
 it when the holder dies, so a killed run's lock is stale, not stuck). Runs written before run.json and
 checksums existed (legacy pointers ``{"checkpoint": <folder>}``) still load; resuming one adds them.
 
-Training (:mod:`lmag_core.training`), the ``lmag`` command, :func:`lmag_core.catalog.load_policy` and the
+Training (:mod:`lmag_core.training.loop`), the ``lmag`` command, :func:`lmag_core.policies.catalog.load_policy` and the
 lab's training monitor all go through this module.
 """
 
@@ -45,7 +45,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import ConfigError, LmagError, NoCheckpointError
+from lmag_core.config import AGENT_FILE
+from lmag_core.errors import ConfigError, LmagError, NoCheckpointError, RunFileError, damaged
 
 CONFIG_FILE = "config.json"
 RUN_FILE = "run.json"
@@ -55,21 +56,8 @@ EVAL_LOG = "evaluations.jsonl"
 CHECKPOINTS = "checkpoints"
 POINTERS = {"latest": "latest.json", "best": "best.json"}
 AGENT_DIR = "agent"  # inside a checkpoint folder
-AGENT_FILE = "agent.json"  # marks an agent folder
 TMP_PREFIX = ".tmp-"
 STALE_LOCK_WAIT_S = 5.0  # how long a lock whose recorded holder has died may stay held (by its child processes)
-
-
-class RunFileError(LmagError):
-    """A run or agent file that is missing, damaged or not this run's: the message names it and what to do."""
-
-    def __init__(self, path: str | Path, problem: str, todo: str = "") -> None:
-        self.path, self.problem, self.todo = Path(path), problem, todo
-        super().__init__(f"{path}: {problem}" + (f"; {todo}" if todo else ""))
-
-    def with_todo(self, todo: str) -> RunFileError:
-        """The same error with another piece of advice."""
-        return RunFileError(self.path, self.problem, todo)
 
 
 class RunLockedError(LmagError):
@@ -92,14 +80,6 @@ def write_atomic(path: str | Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, path)
-
-
-def damaged(path: str | Path, err: BaseException, todo: str = "") -> RunFileError:
-    """The RunFileError of a file that could not be read (``err``: what the reader raised)."""
-    if isinstance(err, FileNotFoundError):
-        return RunFileError(path, "missing", todo)
-    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
-    return RunFileError(path, f"damaged or not the expected file ({type(err).__name__}: {text[:200]})", todo)
 
 
 def _read_json(path: Path, todo: str) -> object:

@@ -43,9 +43,9 @@ from pathlib import Path
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.config import JSONConfig
 from lmag_core.errors import ConfigError
-from lmag_core.runs import POINTERS
+from lmag_core.training.runs import POINTERS
 
-ROOT = Path(__file__).resolve().parents[1]  # the checkout (as lmag_core.results finds results/)
+ROOT = Path(__file__).resolve().parents[2]  # the checkout (as lmag_core.results finds results/)
 EXPERIMENTS = ROOT / "experiments"
 CELL_KEYS = {"minutes": float, "num_cpus": float}  # a cell's keys that are not DQNConfig fields
 CONFIG_KEYS = frozenset(f.name for f in dataclasses.fields(DQNConfig)) - {"seed", "format_version"}

@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from .errors import InvalidActionError
+from lmag_core.errors import InvalidActionError
 
 N_ACTIONS = 25
 N_STEP_KG_HA = 40.0

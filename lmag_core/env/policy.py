@@ -1,7 +1,7 @@
 """The one policy interface: ``reset()`` at the start of a season, ``decide(obs) -> Decision`` each day.
 
-Baselines (:class:`~lmag_core.baselines.RulePolicy`), trained agents (:mod:`lmag_core.agents`), run folders
-(loaded by :func:`lmag_core.catalog.load_policy`) and the stepper's manual mode all satisfy :class:`Policy`; training,
+Baselines (:class:`~lmag_core.env.baselines.RulePolicy`), trained agents (:mod:`lmag_core.agents`), run folders
+(loaded by :func:`lmag_core.policies.catalog.load_policy`) and the stepper's manual mode all satisfy :class:`Policy`; training,
 evaluation, the ``lmag`` command and the lab use nothing else. A :class:`Decision` carries the amounts
 applied on the next day and, for Q-network policies, the 25 Q-values they came from.
 
@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .actions import decode, encode
+from lmag_core.env.actions import decode, encode
 
 MANUAL = "manual"
 

@@ -5,7 +5,7 @@ it: a closed-loop agent sees nothing a schedule cannot be written for in advance
 finds is therefore a reference an agent trained on that weather should approach (docs/schedule_search.md).
 
 :func:`optimise` spends ``budget`` DSSAT evaluations, each one run of a whole season
-(:class:`~lmag_core.schedule.ScheduleEvaluator`), on schedules of the paper's 25-action grid:
+(:class:`~lmag_core.policies.schedule.ScheduleEvaluator`), on schedules of the paper's 25-action grid:
 
 1. ``RANDOM_SHARE`` of the budget on random schedules from a prior: a few N events of 40–80 kg N/ha in the
    first three quarters of the season, a few irrigations of 6–24 mm anywhere in it;
@@ -26,7 +26,6 @@ import argparse
 import contextlib
 import os
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -35,11 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .actions import IRRIGATION_LEVELS, IRRIGATION_STEP_MM, N_LEVELS, N_STEP_KG_HA
-from .dssat.sites import Site, available_sites, get_site
-from .errors import ConfigError, LmagError
-from .rewards import PRESETS, as_weights
-from .schedule import (
+from lmag_core.env.actions import IRRIGATION_LEVELS, IRRIGATION_STEP_MM, N_LEVELS, N_STEP_KG_HA
+from lmag_core.env.rewards import PRESETS, as_weights
+from lmag_core.env.sites import Site, available_sites, get_site
+from lmag_core.env.totals import SeasonTotals
+from lmag_core.errors import ConfigError, LmagError
+from lmag_core.policies.schedule import (
     FIXED_WEATHER_SEED,
     SCHEDULE_FILE,
     Event,
@@ -49,7 +49,7 @@ from .schedule import (
     SearchRecord,
     load_schedule,
 )
-from .totals import SeasonTotals
+from lmag_core.report import full_commit, to_markdown
 
 METHOD = "random+iterated-local"  # random schedules, then iterated local search
 RANDOM_SHARE = 0.1  # of the budget on random schedules first (0.2 found less in 1,000: docs/schedule_search.md)
@@ -141,20 +141,6 @@ def _move(days: Days, rng: np.random.Generator, horizon: int) -> None:
             days[d][which] = 0.0
     if not any(days[d]):
         del days[d]
-
-
-def code_commit() -> str:
-    """The git commit of this code, ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
-    here = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=30)
-        clean = subprocess.run(["git", "diff-index", "--quiet", "HEAD", "--"], cwd=here, capture_output=True,
-                               timeout=30)
-    except (OSError, subprocess.TimeoutExpired):
-        return "unknown"
-    if head.returncode != 0:
-        return "unknown"
-    return head.stdout.strip() + ("" if clean.returncode == 0 else "-dirty")
 
 
 @contextlib.contextmanager
@@ -276,7 +262,7 @@ def optimise(site: str = "florida-1982", reward="RF1", budget: int = 1000, seed:
     if said != len(history):  # the last line reports the end
         say(_progress_line(spec.name, label, len(history), budget, search.best, wall_s))
     events, totals = search.best
-    record = SearchRecord(METHOD, budget, len(history), int(seed), round(wall_s, 3), code_commit(), interrupted,
+    record = SearchRecord(METHOD, budget, len(history), int(seed), round(wall_s, 3), full_commit(), interrupted,
                           start_names)
     weather_seed = FIXED_WEATHER_SEED if weather == "generated" else None  # the one WGEN weather searched on
     schedule = Schedule(spec.name, label, events, weather, weather_seed, Outcome.from_totals(totals), record)
@@ -369,7 +355,6 @@ def optimise_command(args) -> int:
     """``lmag optimise``: search, write the schedule JSON, print its summary row (exit 130 if interrupted)."""
     import pandas as pd
 
-    from .evaluation import to_markdown
 
     if args.site not in available_sites():
         raise ConfigError(f"unknown site {args.site!r}; available: {', '.join(available_sites())}")

@@ -1,6 +1,6 @@
 """One cell of an experiment grid, run where Ray puts it: train to its budget (or resume), evaluate, record.
 
-A cell's folder is a run folder (:mod:`lmag_core.runs`) with three files of the cell's own::
+A cell's folder is a run folder (:mod:`lmag_core.training.runs`) with three files of the cell's own::
 
     trained.json    training is over: why it stopped ('budget' or 'episodes'), seasons, training seconds
     result.json     the cell is done: the greedy evaluation's metrics, seasons, wall time, seed, commit
@@ -18,19 +18,19 @@ from __future__ import annotations
 import json
 import math
 import socket
-import subprocess
 import time
 import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from lmag_core import runs
-from lmag_core.catalog import load_policy
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.grid import ROOT, Cell
-from lmag_core.runs import EVAL_LOG, RunLockedError, read_log, write_atomic
-from lmag_core.training import read_config, train
+from lmag_core.grid.spec import ROOT, Cell
+from lmag_core.policies.catalog import load_policy
+from lmag_core.report import commit_stamp, fmt
+from lmag_core.training import runs
+from lmag_core.training.loop import read_config, train
+from lmag_core.training.runs import EVAL_LOG, RunLockedError, read_log, write_atomic
 
 RESULT_FILE = "result.json"
 TRAINED_FILE = "trained.json"
@@ -119,7 +119,7 @@ def evaluate_cell(cell: Cell, run_dir: Path, trained: dict) -> dict:
         "best_training_greedy_return": max(greedy) if greedy else None,
         **trained,
         "eval_s": eval_s, "wall_s": trained["train_s"] + eval_s,
-        **checkout_commit(), "host": socket.gethostname(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        **commit_stamp(ROOT), "host": socket.gethostname(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     write_atomic(run_dir / RESULT_FILE, json.dumps(record, indent=1) + "\n")
     return record
@@ -152,19 +152,6 @@ def read_result(run_dir: str | Path) -> dict:
         raise runs.damaged(path, err, "remove it to evaluate the cell again (lmag experiment run)") from None
 
 
-def checkout_commit() -> dict:
-    """The checkout's commit and whether it had uncommitted changes; None outside a git checkout."""
-    if not (ROOT / ".git").exists():
-        return {"commit": None, "dirty": None}
-    try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=30, check=True).stdout.strip()
-        changes = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                 capture_output=True, text=True, timeout=30, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": commit, "dirty": bool(changes)}
-
 
 @dataclass(frozen=True)
 class CellStatus:
@@ -184,7 +171,7 @@ def cell_status(run_dir: str | Path) -> CellStatus:
     if (run_dir / RESULT_FILE).is_file():
         result = read_result(run_dir)
         ret, seasons = result["metrics"].get("return"), result["seasons"]
-        return CellStatus("done", seasons, best, f"evaluation return {_fmt(ret)} after {seasons} seasons, "
+        return CellStatus("done", seasons, best, f"evaluation return {fmt(ret)} after {seasons} seasons, "
                                                  f"{result['wall_s'] / 60:.1f} min")
     if runs.is_locked(run_dir):
         return CellStatus("running", len(episodes), best, "")
@@ -196,6 +183,3 @@ def cell_status(run_dir: str | Path) -> CellStatus:
         return CellStatus("failed", len(episodes), best, error)
     return CellStatus("pending", len(episodes), best, "")
 
-
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f}"

@@ -1,6 +1,6 @@
 """One maize season advanced a day at a time on the stock DSSAT executable, which cannot pause.
 
-:class:`SeasonSimulator` owns the DSSAT runs behind :class:`~lmag_core.env.DSSATMaizeEnv`: the runner's
+:class:`SeasonSimulator` owns the DSSAT runs behind :class:`~lmag_core.env.maize.DSSATMaizeEnv`: the runner's
 lifecycle, when a day needs a new run, how far that run looks ahead, the season's caps on the amounts,
 and the current season's state. It knows nothing of Gymnasium, actions or rewards.
 """
@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dssat.filex import Management, write_filex
-from .dssat.outputs import SimulatedSeason
-from .dssat.runner import DSSATRunner
-from .dssat.sites import WEATHER_MODES, SeasonSetup, Site, season_setup
-from .errors import ConfigError, SeasonStateError
+from lmag_core.dssat.filex import Management, write_filex
+from lmag_core.dssat.outputs import SimulatedSeason
+from lmag_core.dssat.runner import DSSATRunner
+from lmag_core.env.sites import WEATHER_MODES, SeasonSetup, Site, season_setup
+from lmag_core.errors import ConfigError, SeasonStateError
 
 LOOKAHEADS = ("adaptive", "maturity", "next-day")
 
