@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from lmag_core.dssat import checks, embedded
+from lmag_core.dssat import checks, embedded, input_checks
 from lmag_core.dssat.data import data_roots, find_data_file
 from lmag_core.dssat.filex import Experiment, RunControls, parse_yyddd, yyddd
 from lmag_core.env.baselines import BASELINES
@@ -68,7 +68,7 @@ class Site:
         if self.embedded:
             return Experiment.parse(embedded.experiment_text(self.figures))
         path = find_data_file(self.experiment)
-        checks.check_experiment(path, self.treatment)
+        input_checks.check_experiment(path, self.treatment)
         return Experiment.parse(path.read_text(errors="replace"))
 
     def soil_input(self, profiles: tuple[str, ...] = ()) -> dict[str, str | Path]:
@@ -86,7 +86,7 @@ class Site:
         if not self.climate_file:
             raise ValueError(f"site {self.name!r} has no climate file, so no generated weather")
         path = find_data_file(self.climate_file)
-        checks.check_climate(path)
+        input_checks.check_climate(path)
         return {path.name: path}
 
     def historical_years(self, first_doy: int = 1, last_doy: int = 300) -> list[int]:
