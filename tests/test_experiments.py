@@ -19,7 +19,7 @@ from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError
 from lmag_core.grid.cell import FAILED_FILE, RESULT_FILE, cell_status, run_cell
 from lmag_core.grid.runner import cell_dir, grid_status, run_grid, write_table
-from lmag_core.grid.spec import load_grid
+from lmag_core.grid.spec import SHIPPED_GRIDS, grid_names, load_grid
 from lmag_core.training import runs
 
 TINY = ("florida__RF1__mlp__seed0", "florida__RF1__mlp__seed1")
@@ -135,8 +135,22 @@ def test_unknown_grid_is_a_one_line_usage_error_listing_the_grids(capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown grid 'no-such-grid'" in err
-    names = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
-    assert {"ablations", "paper_tables", "tiny"} <= set(names) and ", ".join(names) in err  # every grid, sorted
+    names = grid_names()
+    assert {p.stem for p in SHIPPED_GRIDS.glob("*.toml")} <= set(names) and ", ".join(names) in err  # every grid, sorted
+
+
+def test_a_users_grid_in_experiments_is_found_by_name_before_a_shipped_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "experiments").mkdir()
+    mine = (SHIPPED_GRIDS / "tiny.toml").read_text().replace("seeds = [", "seeds = [7, ", 1)
+    (tmp_path / "experiments" / "tiny.toml").write_text(mine)
+    assert load_grid("tiny").path == tmp_path / "experiments" / "tiny.toml" and 7 in load_grid("tiny").seeds
+    assert load_grid("paper_tables").path == SHIPPED_GRIDS / "paper_tables.toml"  # still found: shipped
+    assert grid_command_runs_by_name(load_grid("tiny"))
+
+
+def grid_command_runs_by_name(grid) -> bool:
+    return grid.command == f"lmag experiment run {grid.name}"
     with pytest.raises(ConfigError, match="no grid file"):
         load_grid("somewhere/else.toml")
 

@@ -12,7 +12,7 @@ Examples::
     lmag evaluate --policy schedule:florida-1982/RF1
     lmag ship runs/x --name florida-1982/RF1/mlp  # a shipped policy (lmag_core/policies)
     lmag evaluate --policy florida-1982/RF1/mlp
-    lmag experiment run paper_tables          # a grid of cells on Ray (experiments/*.toml)
+    lmag experiment run paper_tables          # a grid of cells on Ray (lmag_core/grid/grids/, ./experiments/)
     lmag experiment status paper_tables
     lmag data download
 

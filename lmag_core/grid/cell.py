@@ -25,7 +25,7 @@ from pathlib import Path
 
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
-from lmag_core.grid.spec import ROOT, Cell
+from lmag_core.grid.spec import Cell
 from lmag_core.policies.catalog import load_policy
 from lmag_core.report import commit_stamp, fmt
 from lmag_core.training import runs
@@ -119,7 +119,7 @@ def evaluate_cell(cell: Cell, run_dir: Path, trained: dict) -> dict:
         "best_training_greedy_return": max(greedy) if greedy else None,
         **trained,
         "eval_s": eval_s, "wall_s": trained["train_s"] + eval_s,
-        **commit_stamp(ROOT), "host": socket.gethostname(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        **commit_stamp(), "host": socket.gethostname(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     write_atomic(run_dir / RESULT_FILE, json.dumps(record, indent=1) + "\n")
     return record

@@ -1,12 +1,12 @@
 """Run an experiment grid on Ray, one task per cell; read its state; write its table (``lmag experiment``).
 
-The grid is data (:mod:`lmag_core.grid.spec`: ``experiments/<name>.toml``); one cell's work is
+The grid is data (:mod:`lmag_core.grid.spec`: a shipped grid or ``./experiments/<name>.toml``); one cell's work is
 :func:`lmag_core.grid.cell.run_cell`. :func:`run_grid` sends every cell that has no ``result.json`` as a Ray task
 (``num_cpus`` each, one by default) to a local Ray started with this machine's CPUs, or to a running cluster
 (``address``). A task whose worker dies is run again once (Ray's ``max_retries``) and resumes from the
 cell's latest checkpoint; a grid killed as a whole is continued by the next ``run``. Run folders are
-``runs/experiments/<grid>/<cell>/`` in the checkout; on a cluster they must be on storage that every node
-sees at the same path, since each task writes its cell's folder where it runs.
+``runs/experiments/<grid>/<cell>/`` under the current folder (``--runs-dir``); on a cluster they must be on
+storage that every node sees at the same path, since each task writes its cell's folder where it runs.
 
 When every cell is done, ``run`` (and ``lmag experiment table`` at any time) writes
 ``results/experiments/<grid>.csv`` and ``.md``: one row per cell with its metrics, seeds, seasons, wall time,
@@ -35,12 +35,12 @@ from lmag_core.grid.cell import (
     record_failure,
     run_cell,
 )
-from lmag_core.grid.spec import ROOT, Cell, Grid, load_grid
+from lmag_core.grid.spec import Cell, Grid, load_grid
 from lmag_core.report import fmt, to_markdown
 from lmag_core.training import runs
 
-RUNS = ROOT / "runs" / "experiments"
-RESULTS = ROOT / "results" / "experiments"
+RUNS = Path("runs") / "experiments"  # relative: under the folder lmag runs in
+RESULTS = Path("results") / "experiments"
 TASK_RETRIES = 1  # a cell whose worker died is run once more in the same `run` (it resumes)
 FORWARDED_ENV = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")  # and every LMAG_* variable: the workers' set-up
 LOCAL_OBJECT_STORE_BYTES = 200 * 2**20  # tasks exchange a config and a small dict: keep /dev/shm free
@@ -118,7 +118,11 @@ def _chosen_cells(grid: Grid, ids: Sequence[str]) -> list[Cell]:
 
 
 def _run_on_ray(cells: list[Cell], runs_dir: Path, address: str | None, cpus: int | None, echo) -> dict:
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise RayClusterError("Ray is not installed: pip install 'lmag[cluster]' (make lab and make test install "
+                              "it) to run a grid's cells") from None
 
     env_vars = {k: v for k, v in os.environ.items() if k in FORWARDED_ENV or k.startswith("LMAG_")}
     options = {"logging_level": logging.WARNING, "runtime_env": {"env_vars": env_vars}}
@@ -312,7 +316,7 @@ def _short_commit(commit: object) -> object:
 
 def _shown_path(path: Path) -> str:
     try:
-        return str(path.resolve().relative_to(ROOT))
+        return str(path.resolve().relative_to(Path.cwd()))
     except ValueError:
         return str(path)
 
@@ -320,11 +324,11 @@ def _shown_path(path: Path) -> str:
 # -- the command ----------------------------------------------------------------------------------------
 def add_experiment_parser(commands) -> None:
     """``lmag experiment run|status|table`` into the ``lmag`` subparsers (handler: :func:`experiment_command`)."""
-    parser = commands.add_parser("experiment", help="run a grid of training cells on Ray (experiments/*.toml)",
+    parser = commands.add_parser("experiment", help="run a grid of training cells on Ray (a shipped grid, or ./experiments/<name>.toml)",
                                  description="Experiment grids as data (docs/experiments.md): run their cells "
                                              "on Ray, see their state, write their table.", epilog=CLUSTER_NOTE)
     sub = parser.add_subparsers(dest="action", required=True, metavar="{run,status,table}")
-    grid_help = "a grid name (experiments/<name>.toml in the checkout) or the path to a grid .toml file"
+    grid_help = "a grid name (./experiments/<name>.toml, else a shipped grid: lmag_core/grid/grids/) or a .toml path"
     runs_help = f"the folder of the grids' run folders (default {_shown_path(RUNS)}; on a cluster: shared storage)"
     results_help = f"where the table goes (default {_shown_path(RESULTS)})"
     r = sub.add_parser("run", help="train and evaluate every cell that is not done, one Ray task each",

@@ -1,4 +1,8 @@
-"""An experiment grid as data: a TOML file under ``experiments/`` read into typed cells (no Ray, no training here).
+"""An experiment grid as data: a TOML file read into typed cells (no Ray, no training here).
+
+A grid is named by a path to its ``.toml``, or by a name: ``experiments/<name>.toml`` in the current folder (a
+user's own grids), else the grids lmag ships (``lmag_core/grid/grids/``: the paper's tables, the ablations and
+the tiny test grid).
 
 A grid file names a description, the seeds, the settings every cell shares (``[training]``), the axes whose
 product makes the cells (``[axes]``) and how each cell's agent is evaluated (``[evaluation]``)::
@@ -45,8 +49,8 @@ from lmag_core.config import JSONConfig
 from lmag_core.errors import ConfigError
 from lmag_core.training.runs import POINTERS
 
-ROOT = Path(__file__).resolve().parents[2]  # the checkout (as lmag_core.results finds results/)
-EXPERIMENTS = ROOT / "experiments"
+SHIPPED_GRIDS = Path(__file__).resolve().parent / "grids"  # package data
+USER_GRIDS = "experiments"  # a folder of grids, relative to the current folder
 CELL_KEYS = {"minutes": float, "num_cpus": float}  # a cell's keys that are not DQNConfig fields
 CONFIG_KEYS = frozenset(f.name for f in dataclasses.fields(DQNConfig)) - {"seed", "format_version"}
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9.+-]*")  # a value's name: part of a cell id and a folder name
@@ -117,28 +121,38 @@ class Grid:
 
     @property
     def command(self) -> str:
-        """The command that runs this grid from the checkout (by name when it lives in experiments/)."""
-        inside = self.path.resolve().parent == EXPERIMENTS.resolve()
-        return f"lmag experiment run {self.name if inside else self.path}"
+        """The command that runs this grid (by name when its name finds it)."""
+        by_name = _find(self.name)
+        return f"lmag experiment run {self.name if by_name and by_name.resolve() == self.path.resolve() else self.path}"
+
+
+def grid_folders() -> list[Path]:
+    """Where a grid's name is looked up, in order: ``./experiments/``, then the grids lmag ships."""
+    return [Path.cwd() / USER_GRIDS, SHIPPED_GRIDS]
 
 
 def grid_names() -> list[str]:
-    """The grids in the checkout's ``experiments/`` folder."""
-    return sorted(p.stem for p in EXPERIMENTS.glob("*.toml"))
+    """Every grid a name finds (``./experiments/`` and the shipped ones)."""
+    return sorted({p.stem for folder in grid_folders() for p in folder.glob("*.toml")})
+
+
+def _find(name: str) -> Path | None:
+    return next((f / f"{name}.toml" for f in grid_folders() if (f / f"{name}.toml").is_file()), None)
 
 
 def grid_path(name_or_path: str | Path) -> Path:
-    """A grid's file: ``experiments/<name>.toml`` in the checkout, or a path to a .toml file."""
+    """A grid's file: a path to a .toml file, or a name (``./experiments/<name>.toml``, else a shipped grid)."""
     text = str(name_or_path)
+    known = f"grids: {', '.join(grid_names()) or 'none'}"
     if text.endswith(".toml") or "/" in text or Path(text).is_file():
         path = Path(text)
         if not path.is_file():
-            raise ConfigError(f"no grid file {path}; grids in {EXPERIMENTS}: {', '.join(grid_names()) or 'none'}")
+            raise ConfigError(f"no grid file {path}; {known}")
         return path
-    path = EXPERIMENTS / f"{text}.toml"
-    if not path.is_file():
-        raise ConfigError(f"unknown grid {text!r}: grids in {EXPERIMENTS}: {', '.join(grid_names()) or 'none'} "
-                          "(or give the path to a .toml file)")
+    path = _find(text)
+    if path is None:
+        raise ConfigError(f"unknown grid {text!r}: {known} (./{USER_GRIDS}/ and the shipped grids; or give the "
+                          "path to a .toml file)")
     return path
 
 
