@@ -25,10 +25,10 @@ from lmag_core.results import (
     PAPER_COLUMNS,
     PAPER_SOURCE,
     PAPER_TABLE,
-    TABLE4_ROWS,
     TABLE_COLUMNS,
     TABLE_SOURCE,
     TABLES,
+    ablation_rows,
     ablation_tables,
     beside_paper,
     evaluate_policy_table,
@@ -269,7 +269,7 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     assert list(unpretrained["RF1"]) == [654.0, 321.0] and list(unpretrained["seasons"]) == [400, 150]
     assert unpretrained["paper_RF1"].isna().all() and unpretrained["agent"].str.contains("random weights").all()
     committed4, _ = ablation_tables()  # the committed grid tables, where they are written
-    for (_, _, _, source), rf1 in zip(TABLE4_ROWS, committed4["RF1"], strict=True):
+    for (_, _, _, source), rf1 in zip(ablation_rows()[0], committed4["RF1"], strict=True):
         grid = experiment_table(source[1]) if source[0] == "cell" else None
         if grid is not None and source[2] in set(grid.loc[grid["state"] == "done", "cell"]):
             assert rf1 == grid.set_index("cell").loc[source[2], "RF1"]

@@ -90,8 +90,6 @@ def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, p
     return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
 
 
-# Tables 4 and 5 (florida-1982, RF1): our row -> where it comes from, a grid's cell (results/experiments/<grid>.csv)
-# or a row of results/tables/florida-1982.csv; then the paper's row
 def run_curve(run_dir: str | Path) -> pd.DataFrame:
     """A run folder's learning curve in :data:`CURVE_COLUMNS` plus ``curve``: what its ``return`` is.
 

@@ -88,29 +88,26 @@ def beside_paper(site: str, ours: pd.DataFrame, experiment: pd.DataFrame | None 
     return table.loc[key.sort_values(list(orders), kind="stable").index].reset_index(drop=True)
 
 
-LM_CELL = "florida-1982__RF1__lm{}__seed0"  # the ablations grid's LM cells: the lab recipe, 60 minutes
-OLD_MLP_CELL = "florida-1982__RF1__mlp{}__seed0"  # the ablations_mlp grid's: the recipe before demonstrations
-TABLE4_ROWS = (  # (agent, fertilization, irrigation, source): who decides each input
-    ("guideline", "baseline", "baseline", ("policy", "florida-guideline")),
-    ("LM", "baseline", "trained", ("cell", "ablations", LM_CELL.format("-irrigation"))),
-    ("LM", "trained", "baseline", ("cell", "ablations", LM_CELL.format("-fertilization"))),
-    ("LM", "trained", "trained", ("cell", "ablations", LM_CELL.format(""))),
-    ("MLP (recipe before demonstrations)", "baseline", "trained", ("cell", "ablations_mlp", OLD_MLP_CELL.format("-irrigation"))),
-    ("MLP (recipe before demonstrations)", "trained", "baseline",
-     ("cell", "ablations_mlp", OLD_MLP_CELL.format("-fertilization"))),
-    ("MLP (recipe before demonstrations)", "trained", "trained", ("cell", "ablations_mlp", OLD_MLP_CELL.format(""))),
-)
-NOT_IN_PAPER = "(not in the paper)"
-TABLE5_ROWS = (  # (our agent, the paper's architecture, source): one grid, one recipe
-    ("MLP 3 x 256", "Three-layer MLP", ("cell", "ablations", "florida-1982__RF1__mlp-3layer__seed0")),
-    ("MLP 5 x 256", "Five-layer MLP", ("cell", "ablations", "florida-1982__RF1__mlp-5layer__seed0")),
-    ("LM: frozen MiniLM, mean-pooled head", "DistilBERT", ("cell", "ablations", LM_CELL.format(""))),
-    # the paper's claim that pretraining helps, tested: the same LM agent on MiniLM with random weights, with the
-    # lab recipe (the ablations grid), and with the recipe before demonstrations (150 seasons)
-    ("LM: frozen MiniLM with random weights, mean-pooled head", NOT_IN_PAPER, ("cell", "ablations", LM_CELL.format("-random"))),
-    ("LM: frozen MiniLM with random weights, [CLS] head (recipe before demonstrations)", NOT_IN_PAPER,
-     ("cell", "ablations_mlp", LM_CELL.format("-random"))),
-)
+NOT_IN_PAPER = "(not in the paper)"  # a row of ours the paper has no counterpart of
+ABLATION_ROWS = "tables_4_5_rows.csv"  # in results/tables/: which of our policies or grid cells fills each row
+ABLATION_TEMPLATE = "tables_4_5_template.md"  # in results/tables/: the page around the two tables (str.format)
+
+
+def ablation_rows(folder: str | Path = TABLES) -> tuple[tuple, tuple]:
+    """Tables 4 and 5's rows as data (``results/tables/tables_4_5_rows.csv``): Table 4's
+    ``(agent, fertilization, irrigation, source)``, Table 5's ``(agent, the paper's architecture, source)``;
+    a source is ``("policy", name)`` or ``("cell", grid, cell id)``."""
+    rows = pd.read_csv(Path(folder) / ABLATION_ROWS, dtype=str, keep_default_na=False)
+
+    def source(r) -> tuple[str, ...]:
+        return ("cell", r["grid"], r["name"]) if r["source"] == "cell" else ("policy", r["name"])
+
+    table4 = tuple((r["agent"], r["fertilization"], r["irrigation"], source(r)) for _, r in rows.iterrows()
+                   if r["table"] == "4")
+    table5 = tuple((r["agent"], r["paper_architecture"], source(r)) for _, r in rows.iterrows() if r["table"] == "5")
+    return table4, table5
+
+
 ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
 
 
@@ -146,12 +143,13 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
         seasons = shipped.entry(name).get("seasons_trained") if shipped.looks_like_name(name) else None
         return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": seasons}
 
+    table4_rows, table5_rows = ablation_rows()
     paper4 = pd.read_csv(PAPER / "table4_ablation.csv").set_index(["fertilization", "irrigation"])["RF1"]
     paper5 = pd.read_csv(PAPER / "table5_architectures.csv").set_index("architecture")["RF1"]
     table4 = pd.DataFrame([{"agent": agent, "fertilization": f, "irrigation": w, **numbers(source),
-                            "paper_RF1": paper4[(f, w)]} for agent, f, w, source in TABLE4_ROWS])
+                            "paper_RF1": paper4[(f, w)]} for agent, f, w, source in table4_rows])
     table5 = pd.DataFrame([{"agent": label, "paper_architecture": arch, **numbers(source),
-                            "paper_RF1": paper5.get(arch, math.nan)} for label, arch, source in TABLE5_ROWS])
+                            "paper_RF1": paper5.get(arch, math.nan)} for label, arch, source in table5_rows])
     return (table4.reindex(columns=["agent", "fertilization", "irrigation", *ABLATION_COLUMNS]),
             table5.reindex(columns=["agent", "paper_architecture", *ABLATION_COLUMNS]))
 
@@ -327,35 +325,15 @@ def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES)
     table4, table5 = (t.assign(**{c: [f"{v:.0f}" if pd.notna(v) else "" for v in t[c]] for c in ("seasons", "paper_RF1")})
                       for t in ablation_tables())
     made = []
-    for name in dict.fromkeys(src[1] for *_, src in (*TABLE4_ROWS, *TABLE5_ROWS) if src[0] == "cell"):  # in order
+    for name in dict.fromkeys(src[1] for *_, src in ablation_rows()[0] + ablation_rows()[1] if src[0] == "cell"):  # in order
         grid = experiment_table(name)
         done = grid.loc[grid["state"] == "done"] if grid is not None else grid
-        made.append(f"`lmag experiment run {name}` (experiments/{name}.toml), commits "
+        made.append(f"`lmag experiment run {name}`, commits "
                     f"{', '.join(sorted({short_commit(c) for c in done['commit']}))}" if done is not None and len(done)
                     else f"`{name}` not run yet")
-    lines = ["# The paper's Tables 4 and 5 (florida-1982, RF1) beside ours", "",
-             *(f"- {key}: {value}" for key, value in about.items()), f"- grid cells: {'; '.join(made)}", "",
-             "Ours: one greedy season on the fixed 1982 weather of each agent's best checkpoint; `seasons`: the "
-             "grid cell's training seasons (ablations: the lab recipe, seed 0, 20 minutes an MLP cell and 60 an LM "
-             "cell, on this 2-core CPU with two or three cells at a time, so a cell's minutes bought fewer seasons "
-             "than alone; ablations_mlp: 150 seasons each, the lab recipe before demonstrations and advantage "
-             "learning, seed 0). The paper's: RF1 as reported (results/paper/), on Gym-DSSAT's DSSAT build and after "
-             "~3,000 seasons. A row with no numbers: its cell has not run (`lmag experiment status <grid>`).", "",
-             "## Table 4: who decides N and who decides water",
-             "", "`LM` is the paper's agent here (frozen MiniLM, mean-pooled head, the `ablations` grid); the MLP "
-             "rows are the earlier recipe's (`ablations_mlp`), kept for the comparison; `baseline` is the florida "
-             "guideline's N or irrigation (the environment's `fertilization` and `irrigation` modes).", "",
-             _markdown(table4),
-             "## Table 5: which Q-network", "",
-             "Every row but the last is a cell of the `ablations` grid: one recipe (lab), one seed, the budgets "
-             "above. The paper's LM row is DistilBERT fully fine-tuned on a GPU; ours is frozen MiniLM with a "
-             "mean-pooled head trained on this CPU (no DistilBERT weights are here and there is no GPU), and the "
-             "paper's ResNet rows are not reproduced. The rows the paper does not have test its claim that "
-             "pretrained language knowledge helps: the same LM agent on MiniLM with seeded random weights "
-             "(`random-minilm`), with the lab recipe and, last, with the recipe before demonstrations and a [CLS] "
-             "head (`ablations_mlp`; its pretrained run, the same seed, had 948.9 by season 70: "
-             "results/recipe_search/learning_curves_before_demos/). docs/training.md compares the curves.", "",
-             _markdown(table5)]
+    template = (Path(folder) / ABLATION_TEMPLATE).read_text()
+    text = template.format(about="\n".join(f"- {key}: {value}" for key, value in about.items()), made="; ".join(made),
+                           table4=_markdown(table4), table5=_markdown(table5))
     path = Path(folder) / "tables_4_5.md"
-    runs.write_atomic(path, "\n".join(lines) + "\n")
+    runs.write_atomic(path, text)
     return path
