@@ -18,8 +18,8 @@ per agent and site, the median minutes and seasons to beat the baseline and to r
     python benchmarks/learning_curves.py --only mlp --sites florida-1982 --budget-scale 0.5
     python benchmarks/learning_curves.py --only lm --seeds 1    # one lane of two on a 2-core machine
     python benchmarks/learning_curves.py --fresh                # measure every cell again with this code
-    python benchmarks/learning_curves.py --rows-from lm_omit02 florida-1982__RF1__omit02__seed0 \
-        --keep-replaced learning_curves_lm_omit01    # a grid cell's curve as the benchmark's rows
+    python benchmarks/learning_curves.py --rows-from GRID florida-1982__RF1__seed0 \
+        --keep-replaced NAME                         # a grid cell's curve as the benchmark's rows
 
 ``--rows-from GRID CELL`` takes a grid cell that ran what the benchmark runs (its config equal to the
 benchmark's but for the grid's ``extra`` labels, within the benchmark's budget) as that agent, site and seed's
@@ -48,6 +48,7 @@ from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.grid import load_grid
 from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
+from lmag_core.schedule import load_schedule
 from lmag_core.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,9 +57,9 @@ RESULTS = LEARNING_CURVES  # results/learning_curves, the folder lmag_core.resul
 REPLACED = ROOT / "results" / "recipe_search"  # --keep-replaced NAME: rows a grid's curve replaced, in NAME/
 REWARD = "RF1"
 FRACTION = 0.9  # a run stops at this share of the best-schedule return
-# Best open-loop schedules found by a black-box search (~6,000 whole-season evaluations on the 25-action
-# grid, fixed weather, RF1): the reference the targets are stated against (issue "Agents that learn").
-BEST_SCHEDULE = {"florida-1982": 1571.5, "zaragoza-1995": 1208.6}
+SITES = ("florida-1982", "zaragoza-1995")
+# the shipped best schedules' own returns (lmag_core/schedules, fixed weather): the targets' reference
+BEST_SCHEDULE = {site: load_schedule(f"schedule:{site}/{REWARD}").outcome.season_return for site in SITES}
 # agent -> (seeds per site, budget in training seasons); the LM agent reads compact text with frozen MiniLM.
 AGENTS = {"mlp": ({"florida-1982": 3, "zaragoza-1995": 1}, 500), "lm": ({"florida-1982": 3, "zaragoza-1995": 1}, 650)}
 
@@ -276,7 +277,7 @@ def plot(curves: pd.DataFrame, references: dict) -> None:
                 ax.plot(curve[x], curve["return"].clip(lower=-500), label=f"{agent} seed {seed}",
                         color={"mlp": "tab:blue", "lm": "tab:red"}[agent], alpha=0.6 + 0.2 * (seed == 0))
             ax.axhline(references[site]["baseline"], color="gray", ls="--", label=f"{get_site(site).baseline}")
-            ax.axhline(references[site]["best_schedule"], color="black", ls=":", label="best schedule (search)")
+            ax.axhline(references[site]["best_schedule"], color="black", ls=":", label="best schedule (shipped)")
             ax.axhline(FRACTION * references[site]["best_schedule"], color="black", ls="-", lw=0.5, label="90%")
             ax.set(title=f"{site}, {REWARD}, greedy", xlabel=xlabel, ylabel="return ($/ha; below -500 clipped)")
             ax.legend(fontsize=7)

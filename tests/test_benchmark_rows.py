@@ -12,7 +12,7 @@ import pytest
 from lmag_core.results import EXPERIMENTS, LEARNING_CURVES
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE, SOURCE_CELL = "lm_omit03", "florida-1982__RF1__omit03__seed0"  # a committed 60-min LM florida curve
+SOURCE, SOURCE_CELL = "ablations", "florida-1982__RF1__lm__seed0"  # a product grid's committed LM florida curve
 # a grid that trains exactly what the benchmark trains (whatever the recipe's values are), with that curve
 GRID_FILE = """description = "the benchmark's LM florida seed-0 cell"
 seeds = [0]
@@ -78,11 +78,15 @@ def test_a_grid_cell_replaces_one_cell_in_place_cut_where_the_benchmark_stops(be
 
 
 def test_a_cell_that_trains_something_else_is_refused(bench, tmp_path):
-    with pytest.raises(SystemExit, match="demo_policy differ"):
-        bench.take_rows("lm_lean", "florida-1982__RF1__lean__seed1", "old", target=1414.35)
+    other = tmp_path / "other_rate.toml"
+    other.write_text(GRID_FILE.replace('agent = "lm"', 'agent = "lm"\nlearning_rate = 3e-4'))
+    with pytest.raises(SystemExit, match="learning_rate differ"):
+        bench.take_rows(str(other), CELL, "old", target=1414.35)
     assert not (tmp_path / "replaced").exists()
+    zaragoza1 = tmp_path / "zaragoza_seed1.toml"  # the benchmark runs one LM zaragoza seed, seed 0
+    zaragoza1.write_text(GRID_FILE.replace("seeds = [0]", "seeds = [1]").replace("florida-1982", "zaragoza-1995"))
     with pytest.raises(SystemExit, match="not a benchmark cell"):
-        bench.take_rows("lm_omit_zaragoza1", "zaragoza-1995__RF1__omit02__seed1", "old", target=1087.74)
+        bench.take_rows(str(zaragoza1), "zaragoza-1995__RF1__seed1", "old", target=1087.74)
 
 
 def test_a_run_folder_of_that_cell_must_be_moved_away_first(bench, tmp_path):
