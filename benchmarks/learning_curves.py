@@ -46,8 +46,8 @@ from lmag_core.env.sites import get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.grid.spec import load_grid
-from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
 from lmag_core.policies.schedule import load_schedule
+from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
 from lmag_core.training import runs
 from lmag_core.training.loop import train
 
