@@ -2,7 +2,7 @@
 
 Per site, one greedy season on the site's default (fixed) weather of: the site's empirical baseline,
 gym-dssat-expert where it was made for the site's experiment (UFGA8201: florida-1982 only), null, every
-shipped trained policy of the site (``lmag_core/policies``) and the shipped schedule-search policy of each
+shipped trained policy of the site (``lmag_core/policies/registry``) and the shipped schedule-search policy of each
 reward preset (``lmag_core/policies/schedules``). Writes ``results/tables/<site>.csv`` (one row per policy) and
 ``<site>.md`` (a header saying what made it, how each policy was made, the table, and the table beside the
 paper's rows with the cells we have no policy for yet marked), then prints a short summary: per preset,

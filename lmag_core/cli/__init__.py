@@ -10,7 +10,7 @@ Examples::
     lmag baseline --site florida-1982
     lmag optimise --site florida-1982 --reward RF1 --budget 1000 --seed 0 --out florida-rf1.json
     lmag evaluate --policy schedule:florida-1982/RF1
-    lmag ship runs/x --name florida-1982/RF1/mlp  # a shipped policy (lmag_core/policies)
+    lmag ship runs/x --name florida-1982/RF1/mlp  # a shipped policy (lmag_core/policies/registry)
     lmag evaluate --policy florida-1982/RF1/mlp
     lmag experiment run paper_tables          # a grid of cells on Ray (lmag_core/grid/grids/, ./experiments/)
     lmag experiment status paper_tables

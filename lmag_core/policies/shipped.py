@@ -33,12 +33,12 @@ from pathlib import Path
 from lmag_core.errors import ModelNotAvailableError, UnknownPolicyError
 from lmag_core.training import runs
 
-REGISTRY = Path(__file__).resolve().parent  # manifest.json and <site>/<reward>/<agent>/ beside this module
+REGISTRY = Path(__file__).resolve().parent / "registry"  # package data: manifest.json, <site>/<reward>/<agent>/
 MANIFEST_FILE = "manifest.json"
 MANIFEST_VERSION = 1
-SIZE_BUDGET_BYTES = 20_000_000  # all of lmag_core/policies, manifest included: a pip install stays small
+SIZE_BUDGET_BYTES = 20_000_000  # all of lmag_core/policies/registry, manifest included: a pip install stays small
 SEGMENT = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")  # one part of a name: no '..', no hidden folders
-RESTORE = "restore lmag_core/policies (git checkout -- lmag_core/policies) or reinstall lmag"
+RESTORE = "restore lmag_core/policies/registry (git checkout -- lmag_core/policies/registry) or reinstall lmag"
 
 
 # -- names -----------------------------------------------------------------------------------------------

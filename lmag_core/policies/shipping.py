@@ -300,9 +300,9 @@ def install(registry: Path, name: str, work: Path, manifest: dict) -> None:
 # -- the command -----------------------------------------------------------------------------------------
 def add_parser(sub) -> argparse.ArgumentParser:
     """``lmag ship`` on the ``lmag`` command's subparsers."""
-    s = sub.add_parser("ship", help="ship a trained run as a named policy (lmag_core/policies)",
+    s = sub.add_parser("ship", help="ship a trained run as a named policy (lmag_core/policies/registry)",
                        description="Copy a run's best agent, compact (float16; an LM agent without its encoder), "
-                                   "into lmag_core/policies as <site>/<reward>/<agent>, with the greedy season "
+                                   "into lmag_core/policies/registry as <site>/<reward>/<agent>, with the greedy season "
                                    "of the shipped copy as its results row (docs/shipped_policies.md).")
     s.add_argument("source", metavar="RUN_DIR", help="a training run folder (or an agent folder)")
     s.add_argument("--name", required=True, help="site/reward/agent, e.g. florida-1982/RF1/mlp")
