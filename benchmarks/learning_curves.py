@@ -47,13 +47,14 @@ from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.grid.spec import load_grid
 from lmag_core.policies.schedule import load_schedule
-from lmag_core.results import EXPERIMENTS, LEARNING_CURVES, learning_curves, run_curve
+from lmag_core.results import learning_curves, run_curve
 from lmag_core.training import runs
 from lmag_core.training.loop import train
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "learning_curves"
-RESULTS = LEARNING_CURVES  # results/learning_curves, the folder lmag_core.results reads
+RESULTS = ROOT / "results" / "learning_curves"  # what lmag_core.results.learning_curves reads
+EXPERIMENTS = ROOT / "results" / "experiments"
 REPLACED = ROOT / "results" / "recipe_search"  # --keep-replaced NAME: rows a grid's curve replaced, in NAME/
 REWARD = "RF1"
 FRACTION = 0.9  # a run stops at this share of the best-schedule return
@@ -211,7 +212,7 @@ def main() -> None:
             raise SystemExit(str(err)) from None
         print(take_rows(grid, cell, args.keep_replaced, FRACTION * references[site]["best_schedule"]), flush=True)
         args.no_train = True
-    recorded = learning_curves()[0]
+    recorded = learning_curves(results=ROOT / "results")[0]
     pd.DataFrame([{"site": site, "reward": REWARD, "baseline": get_site(site).baseline,
                    "baseline_return": ref["baseline"], "best_schedule_return": ref["best_schedule"]}
                   for site, ref in references.items()]).to_csv(RESULTS / "references.csv", index=False)

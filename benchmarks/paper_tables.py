@@ -31,11 +31,11 @@ import datetime as dt
 import shlex
 import sys
 import time
+from pathlib import Path
 
 from lmag_core.report import short_commit
 from lmag_core.results import (
     PAPER_TABLE,
-    TABLES,
     evaluate_policy_table,
     policy_tables,
     table_summary,
@@ -43,6 +43,7 @@ from lmag_core.results import (
     write_policy_table,
 )
 
+RESULTS = Path(__file__).resolve().parents[1] / "results"  # this checkout's, committed
 SEED = 0  # the seasons' seed (the fixed weather does not draw on it; recorded so a rerun is the same)
 
 
@@ -59,12 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         about = {"command": f"`{command}`", "commit": commit, "date": dt.date.today().isoformat(),
                  "wall time": f"{wall_s:.0f} s (this site)", "seeds": f"season seed {SEED}, fixed weather; "
                  "training and search seeds per policy below"}
-        csv, md = write_policy_table(site, table, about, TABLES)
+        csv, md = write_policy_table(site, table, about, RESULTS)
         print(f"{site} ({len(table)} policies, {wall_s:.0f} s): {csv}, {md}")
-        for line in table_summary(policy_tables(site, folder=TABLES)):  # what was written, read back
+        for line in table_summary(policy_tables(site, results=RESULTS)):  # what was written, read back
             print(f"  {line}")
     if "florida-1982" in args.sites:  # Tables 4 and 5 read the florida table just written
-        md = write_ablation_tables({"command": f"`{command}`", "commit": commit, "date": dt.date.today().isoformat()})
+        md = write_ablation_tables({"command": f"`{command}`", "commit": commit, "date": dt.date.today().isoformat()},
+                                   RESULTS)
         print(f"Tables 4 and 5: {md}")
     return 0
 

@@ -9,9 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from lmag_core.results import EXPERIMENTS, LEARNING_CURVES
-
 ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS, LEARNING_CURVES = ROOT / "results" / "experiments", ROOT / "results" / "learning_curves"
 SOURCE, SOURCE_CELL = "ablations", "florida-1982__RF1__lm__seed0"  # a product grid's committed LM florida curve
 # a grid that trains exactly what the benchmark trains (whatever the recipe's values are), with that curve
 GRID_FILE = """description = "the benchmark's LM florida seed-0 cell"

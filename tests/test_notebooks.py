@@ -11,13 +11,15 @@ import pytest
 from notebook_harness import notebooks, run_notebook, stream_text
 from papermill.exceptions import PapermillExecutionError
 
+RESULTS = str(Path(__file__).resolve().parents[1] / "results")  # papermill runs each notebook in a temporary folder
 # Small parameters per notebook (defaults are already small; these keep the test run short).
 SMALL = {
     "00_quickstart": {"sentence_days": [0, 30]},
     "01_reward_weights": {"policies": ["florida-guideline", "null"], "best_schedule_s": 5.0},
     "02_step_through_a_season": {"steps": 3},
-    "03_train_an_agent": {"episodes": 6, "lm_episodes": 1, "wait_for_lm": True, "must_cross": False},
-    "04_paper_results": {},
+    "03_train_an_agent": {"episodes": 6, "lm_episodes": 1, "wait_for_lm": True, "must_cross": False,
+                          "results": RESULTS},
+    "04_paper_results": {"results": RESULTS},
 }
 
 

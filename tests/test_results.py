@@ -17,7 +17,6 @@ from lmag_core.results import (
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
     CURVE_TOTALS,
-    GENERALISATION,
     KINDS,
     LIVE_SOURCE,
     NOT_IN_PAPER,
@@ -27,7 +26,6 @@ from lmag_core.results import (
     PAPER_TABLE,
     TABLE_COLUMNS,
     TABLE_SOURCE,
-    TABLES,
     ablation_rows,
     ablation_tables,
     beside_paper,
@@ -38,6 +36,7 @@ from lmag_core.results import (
     learning_curves,
     paper_tables,
     policy_tables,
+    results_folder,
     run_curve,
     run_curves,
     table_baselines,
@@ -64,10 +63,10 @@ def test_paper_tables_hold_tables_2_and_3_as_reported():
 
 
 def test_an_experiment_table_is_none_until_written_then_read_back(tmp_path):
-    assert experiment_table("paper_tables", results_dir=tmp_path) is None
+    assert experiment_table("paper_tables", results=tmp_path) is None
     grid = load_grid("paper_tables")
-    csv, _ = write_table(grid, runs_dir=tmp_path / "runs", results_dir=tmp_path)  # no cell run: all pending
-    table = experiment_table("paper_tables", results_dir=tmp_path)
+    csv, _ = write_table(grid, runs_dir=tmp_path / "runs", results_dir=tmp_path / "experiments")  # no cell run: all pending
+    table = experiment_table("paper_tables", results=tmp_path)
     assert table.equals(pd.read_csv(csv)) and len(table) == len(grid.cells)
     assert set(table["state"]) == {"pending"}
 
@@ -75,8 +74,8 @@ def test_an_experiment_table_is_none_until_written_then_read_back(tmp_path):
 @needs_data
 def test_beside_paper_groups_the_papers_rows_and_ours_by_reward(tmp_path):
     ours = score_policies(["null", "florida-guideline"], site="florida-1982")
-    write_table(load_grid("paper_tables"), runs_dir=tmp_path / "runs", results_dir=tmp_path)
-    experiment = experiment_table("paper_tables", results_dir=tmp_path)
+    write_table(load_grid("paper_tables"), runs_dir=tmp_path / "runs", results_dir=tmp_path / "experiments")
+    experiment = experiment_table("paper_tables", results=tmp_path)
     assert len(beside_paper("florida-1982", ours, experiment)) == 11 + 2  # pending cells are not shown
 
     # a done cell (its metrics as the grid's table writes them) joins its reward's group, after the paper's rows
@@ -154,7 +153,7 @@ def test_the_committed_policy_table_holds_every_policy_of_its_site(site):
     assert sorted(trained["policy"]) == shipped_policies(site)
     assert [name.split("/")[1] for name in trained["policy"]] == list(trained["trained_on"])
     assert np.isfinite(table[NUMBERS].to_numpy(dtype=float)).all()
-    markdown = (TABLES / f"{site}.md").read_text()
+    markdown = (results_folder() / "tables" / f"{site}.md").read_text()
     assert all(f"| {name} |" in markdown for name in table["policy"]), STALE
     assert all(f"- {key}: " in markdown for key in ("command", "commit", "date", "wall time", "seeds"))
 
@@ -183,12 +182,12 @@ def test_writing_a_policy_table_again_gives_the_same_file(tmp_path):
     about = {"command": "`python benchmarks/paper_tables.py`", "commit": "abc1234", "date": "2026-12-15"}
     csv, md = write_policy_table("florida-1982", table, about, tmp_path)
     first = csv.read_text()
-    assert write_policy_table("florida-1982", policy_tables("florida-1982", folder=tmp_path), about, tmp_path)[0] == csv
-    assert csv.read_text() == first and policy_tables("florida-1982", folder=tmp_path).equals(table)
+    assert write_policy_table("florida-1982", policy_tables("florida-1982", results=tmp_path), about, tmp_path)[0] == csv
+    assert csv.read_text() == first and policy_tables("florida-1982", results=tmp_path).equals(table)
     text = md.read_text()
     assert "- commit: abc1234" in text and "## How each policy was made" in text
     with pytest.raises(FileNotFoundError, match="benchmarks/paper_tables.py"):
-        policy_tables("zaragoza-1995", folder=tmp_path)
+        policy_tables("zaragoza-1995", results=tmp_path)
 
 
 def test_beside_paper_marks_the_papers_cells_we_have_no_policy_for():
@@ -229,7 +228,7 @@ def test_the_generalisation_study_covers_every_held_out_season_and_its_summary_i
     """results/generalisation/: each policy plays each UFGA year once and the same 20 generated seeds."""
     study = generalisation()
     if study is None:
-        pytest.skip(f"{GENERALISATION} is not written yet (python benchmarks/generalisation.py)")
+        pytest.skip(f"{results_folder() / 'generalisation'} is not written yet (python benchmarks/generalisation.py)")
     seasons, summary = study
     policies = list(dict.fromkeys(seasons["policy"]))
     assert {"guideline", "1982 schedule"} <= set(policies) and any("generated weather" in p for p in policies)
@@ -261,7 +260,7 @@ def test_ablation_tables_put_our_cells_and_florida_rows_beside_the_papers_rf1():
     assert rows.loc[[("LM", "trained", "trained"), ("LM", "trained", "baseline")], "RF1"].isna().all()  # not done
     old = "MLP (recipe before demonstrations)"
     assert rows.loc[(old, "baseline", "trained"), "RF1"] == 1111.0 and pd.isna(rows.loc[(old, "trained", "trained"), "RF1"])
-    assert list(table4["paper_RF1"]) == [984, 1376, 1157, 1464, 1376, 1157, 1464]  # results/paper/table4_ablation.csv
+    assert list(table4["paper_RF1"]) == [984, 1376, 1157, 1464, 1376, 1157, 1464]  # lmag_core/results/reported/table4_ablation.csv
     by_arch = table5.set_index("paper_architecture")
     assert by_arch.loc["Three-layer MLP", "RF1"] == 1400.0 and by_arch.loc["Three-layer MLP", "paper_RF1"] == 1425
     assert pd.isna(by_arch.loc["DistilBERT", "RF1"]) and by_arch.loc["DistilBERT", "paper_RF1"] == 1464  # running

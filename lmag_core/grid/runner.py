@@ -37,10 +37,11 @@ from lmag_core.grid.cell import (
 )
 from lmag_core.grid.spec import Cell, Grid, load_grid
 from lmag_core.report import fmt, to_markdown
+from lmag_core.results import results_folder, run_curve
 from lmag_core.training import runs
 
 RUNS = Path("runs") / "experiments"  # relative: under the folder lmag runs in
-RESULTS = Path("results") / "experiments"
+RESULTS = results_folder() / "experiments"  # $LMAG_RESULTS or ./results, as the tables are read
 TASK_RETRIES = 1  # a cell whose worker died is run once more in the same `run` (it resumes)
 FORWARDED_ENV = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")  # and every LMAG_* variable: the workers' set-up
 LOCAL_OBJECT_STORE_BYTES = 200 * 2**20  # tasks exchange a config and a small dict: keep /dev/shm free
@@ -292,7 +293,6 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
 def write_curves(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path = RESULTS) -> Path:
     """``<results_dir>/<grid>_curves.csv``: each cell's learning curve (:func:`lmag_core.results.run_curve`)
     with its ``cell`` id; a cell with no run folder here keeps the rows the file already had, as the table does."""
-    from lmag_core.results import run_curve
 
     path = Path(results_dir) / f"{grid.name}_curves.csv"
     before = pd.read_csv(path) if path.is_file() else pd.DataFrame(columns=["cell"])

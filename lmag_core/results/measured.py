@@ -10,6 +10,7 @@ only its training seasons).
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -18,16 +19,13 @@ import pandas as pd
 from lmag_core.env.rewards import PRESETS
 from lmag_core.training import runs
 
-RESULTS = Path(__file__).resolve().parents[2] / "results"
-LEARNING_CURVES = RESULTS / "learning_curves"
-PAPER = RESULTS / "paper"
-EXPERIMENTS = RESULTS / "experiments"  # lmag_core.grid.runner writes here (its RESULTS)
-GENERALISATION = RESULTS / "generalisation"  # benchmarks/generalisation.py writes here
+RESULTS_ENV = "LMAG_RESULTS"  # the results folder when a call names none (default: ./results)
+PAPER = Path(__file__).resolve().parent / "reported"  # package data: the paper's tables as reported
 CURVE_COLUMNS = ("agent", "site", "seed", "seasons", "minutes", "return")
 CURVE_TOTALS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha")  # also in a run's curve when its log has them
 REFERENCE_COLUMNS = ("site", "reward", "baseline", "baseline_return", "best_schedule_return")
 GENERALISATION_METRICS = ("return", "n_kg_ha", "irrigation_mm", "yield_kg_ha")
-# results/paper/tables_2_3.csv: one row per policy the paper reports, scored under every preset
+# reported/tables_2_3.csv: one row per policy the paper reports, scored under every preset
 PAPER_COLUMNS = ("site", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha", *PRESETS)
 # beside_paper: where a row comes from first, then the paper's columns (the paper reports no leaching)
 COMPARISON_COLUMNS = ("source", "policy", "reward_trained", "agent", "n_kg_ha", "irrigation_mm", "yield_kg_ha",
@@ -36,7 +34,6 @@ PAPER_TABLE = {"florida-1982": "Table 2", "zaragoza-1995": "Table 3"}  # the pap
 PAPER_SOURCE = "paper (Gym-DSSAT)"
 LIVE_SOURCE = "ours: evaluated now"
 TABLE_SOURCE = "ours: results/tables"  # the committed tables benchmarks/paper_tables.py writes
-TABLES = RESULTS / "tables"
 # results/tables/<site>.csv: one row per policy; trained_on is "" for a baseline
 TABLE_COLUMNS = ("policy", "kind", "trained_on", "n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha",
                  *PRESETS)
@@ -47,10 +44,19 @@ NOT_TRAINED = "not trained yet"  # beside_paper's row for a paper cell we have n
 BASELINE_EXPERIMENTS = {"gym-dssat-expert": "UFGA8201"}
 
 
-def learning_curves(site: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(curves, references) of the committed learning curves, optionally of one site; empty where none."""
+def results_folder(results: str | Path | None = None) -> Path:
+    """The results folder read and written: ``results``, else ``$LMAG_RESULTS``, else ``./results``. Its parts:
+    ``learning_curves/``, ``tables/``, ``experiments/`` (grids' tables), ``generalisation/``."""
+    return Path(results or os.environ.get(RESULTS_ENV) or "results")
+
+
+def learning_curves(site: str | None = None, results: str | Path | None = None
+                    ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(curves, references) of the learning curves in ``results`` (:func:`results_folder`), optionally of one
+    site; empty where none."""
+    folder = results_folder(results) / "learning_curves"
     tables = {"curves.csv": CURVE_COLUMNS, "references.csv": REFERENCE_COLUMNS}
-    curves, references = (pd.read_csv(LEARNING_CURVES / name) if (LEARNING_CURVES / name).is_file()
+    curves, references = (pd.read_csv(folder / name) if (folder / name).is_file()
                           else pd.DataFrame(columns=list(columns)) for name, columns in tables.items())
     if site is not None:
         curves, references = curves[curves["site"] == site], references[references["site"] == site]
@@ -82,9 +88,9 @@ def generalisation_summary(seasons: pd.DataFrame, training_year: int = 1982) -> 
     return pd.DataFrame(rows)
 
 
-def generalisation(folder: str | Path = GENERALISATION) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+def generalisation(results: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame] | None:
     """(seasons, summary) of the committed generalisation study, or None when it is not written."""
-    folder = Path(folder)
+    folder = results_folder(results) / "generalisation"
     if not (folder / "seasons.csv").is_file():
         return None
     return pd.read_csv(folder / "seasons.csv"), pd.read_csv(folder / "summary.csv")
@@ -124,11 +130,11 @@ def run_curves(run_dirs: Iterable[str | Path]) -> pd.DataFrame:
 
 
 def paper_tables(site: str | None = None) -> pd.DataFrame:
-    """The paper's Tables 2 (florida-1982) and 3 (zaragoza-1995) as reported (``results/paper/tables_2_3.csv``).
+    """The paper's Tables 2 (florida-1982) and 3 (zaragoza-1995) as reported (``lmag_core/results/reported/tables_2_3.csv``).
 
     Columns :data:`PAPER_COLUMNS`: ``policy`` is the paper's row label, ``reward_trained`` the preset it was
     trained on ("" for the empirical baseline), ``agent`` ``mlp``, ``lm`` or ``baseline``; irrigation in mm
-    (the paper's L/m²). Measured on Gym-DSSAT's DSSAT build: see ``results/paper/README.md``.
+    (the paper's L/m²). Measured on Gym-DSSAT's DSSAT build: see ``lmag_core/results/reported/README.md``.
     """
     table = pd.read_csv(PAPER / "tables_2_3.csv", dtype={"reward_trained": str}).fillna({"reward_trained": ""})
     if site is not None:
@@ -136,7 +142,7 @@ def paper_tables(site: str | None = None) -> pd.DataFrame:
     return table[list(PAPER_COLUMNS)].astype({c: float for c in PAPER_COLUMNS[4:]})
 
 
-def experiment_table(grid: str = "paper_tables", results_dir: str | Path = EXPERIMENTS) -> pd.DataFrame | None:
+def experiment_table(grid: str = "paper_tables", results: str | Path | None = None) -> pd.DataFrame | None:
     """``results/experiments/<grid>.csv`` (``lmag experiment table <grid>``: one row per cell), or None if not written."""
-    path = Path(results_dir) / f"{grid}.csv"
+    path = results_folder(results) / "experiments" / f"{grid}.csv"
     return pd.read_csv(path) if path.is_file() else None

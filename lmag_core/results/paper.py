@@ -1,6 +1,6 @@
 """The paper's Tables 2 and 3 as reported, and ours beside them.
 
-``results/paper/`` holds the paper's reported Tables 2 and 3 (:func:`paper_tables`); ``lmag experiment table
+``lmag_core/results/reported/`` holds the paper's reported Tables 2 and 3 (:func:`paper_tables`); ``lmag experiment table
 <grid>`` writes ``results/experiments/<grid>.csv`` (:func:`experiment_table`); :func:`beside_paper` puts the
 paper's rows of a site and ours in one table.
 
@@ -37,9 +37,9 @@ from lmag_core.results.measured import (
     PAPER_TABLE,
     TABLE_COLUMNS,
     TABLE_SOURCE,
-    TABLES,
     experiment_table,
     paper_tables,
+    results_folder,
 )
 from lmag_core.training import runs
 
@@ -93,11 +93,11 @@ ABLATION_ROWS = "tables_4_5_rows.csv"  # in results/tables/: which of our polici
 ABLATION_TEMPLATE = "tables_4_5_template.md"  # in results/tables/: the page around the two tables (str.format)
 
 
-def ablation_rows(folder: str | Path = TABLES) -> tuple[tuple, tuple]:
+def ablation_rows(results: str | Path | None = None) -> tuple[tuple, tuple]:
     """Tables 4 and 5's rows as data (``results/tables/tables_4_5_rows.csv``): Table 4's
     ``(agent, fertilization, irrigation, source)``, Table 5's ``(agent, the paper's architecture, source)``;
     a source is ``("policy", name)`` or ``("cell", grid, cell id)``."""
-    rows = pd.read_csv(Path(folder) / ABLATION_ROWS, dtype=str, keep_default_na=False)
+    rows = pd.read_csv(results_folder(results) / "tables" / ABLATION_ROWS, dtype=str, keep_default_na=False)
 
     def source(r) -> tuple[str, ...]:
         return ("cell", r["grid"], r["name"]) if r["source"] == "cell" else ("policy", r["name"])
@@ -111,8 +111,8 @@ def ablation_rows(folder: str | Path = TABLES) -> tuple[tuple, tuple]:
 ABLATION_COLUMNS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "RF1", "seasons", "paper_RF1")
 
 
-def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours: pd.DataFrame | None = None
-                    ) -> tuple[pd.DataFrame, pd.DataFrame]:
+def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours: pd.DataFrame | None = None,
+                    results: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The paper's Tables 4 and 5 (florida-1982, RF1) with our rows beside its RF1.
 
     ``experiments``: grid name -> its table (a grid not given: results/experiments/<grid>.csv); ``ours``:
@@ -122,12 +122,12 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
     grid's cells (one recipe) and the earlier recipe's unpretrained LM.
     """
     experiments = dict(experiments or {})
-    ours = policy_tables("florida-1982") if ours is None else ours
+    ours = policy_tables("florida-1982", results=results) if ours is None else ours
     policies = ours.set_index("policy")
 
     def cells(grid: str) -> pd.DataFrame:
         if grid not in experiments:
-            experiments[grid] = experiment_table(grid)
+            experiments[grid] = experiment_table(grid, results)
         table = experiments[grid]
         return table.set_index("cell") if table is not None else pd.DataFrame()
 
@@ -143,7 +143,7 @@ def ablation_tables(experiments: Mapping[str, pd.DataFrame] | None = None, ours:
         seasons = shipped.entry(name).get("seasons_trained") if shipped.looks_like_name(name) else None
         return {**{c: float(row[c]) for c in ABLATION_COLUMNS[:4]}, "seasons": seasons}
 
-    table4_rows, table5_rows = ablation_rows()
+    table4_rows, table5_rows = ablation_rows(results)
     paper4 = pd.read_csv(PAPER / "table4_ablation.csv").set_index(["fertilization", "irrigation"])["RF1"]
     paper5 = pd.read_csv(PAPER / "table5_architectures.csv").set_index("architecture")["RF1"]
     table4 = pd.DataFrame([{"agent": agent, "fertilization": f, "irrigation": w, **numbers(source),
@@ -245,12 +245,12 @@ def evaluate_policy_table(site: str, seed: int = 0, only: Sequence[str] | None =
     return pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
 
 
-def policy_tables(site: str, live: bool = False, folder: str | Path = TABLES, seed: int = 0) -> pd.DataFrame:
+def policy_tables(site: str, live: bool = False, results: str | Path | None = None, seed: int = 0) -> pd.DataFrame:
     """``site``'s committed policy table (``results/tables/<site>.csv``, :data:`TABLE_COLUMNS`); ``live``:
     evaluated again now by :func:`evaluate_policy_table` (``seed``), as ``benchmarks/paper_tables.py`` does."""
     if live:
         return evaluate_policy_table(site, seed)
-    path = Path(folder) / f"{site}.csv"
+    path = results_folder(results) / "tables" / f"{site}.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path} is not written yet: run `python benchmarks/paper_tables.py --sites {site}` "
                                 "(or read it live: policy_tables(site, live=True))")
@@ -290,13 +290,13 @@ def _markdown(table: pd.DataFrame) -> str:
     return to_markdown(shown.fillna(""), index=False)
 
 
-def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str], folder: str | Path = TABLES
+def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str], results: str | Path | None = None
                        ) -> tuple[Path, Path]:
-    """Write ``<folder>/<site>.csv`` (``table``, a :func:`evaluate_policy_table`) and ``<site>.md``: a header
+    """Write ``<results>/tables/<site>.csv`` (``table``, a :func:`evaluate_policy_table`) and ``<site>.md``: a header
     of ``about`` (command, commit, date, wall time, seeds: what made it), how each policy was made, the
     table, and the table beside the paper's rows with the cells we have no policy for marked. Each file is
     replaced whole (a reader never sees a torn one), so writing again is writing anew."""
-    folder = Path(folder)
+    folder = results_folder(results) / "tables"
     folder.mkdir(parents=True, exist_ok=True)
     csv, md = folder / f"{site}.csv", folder / f"{site}.md"
     table = table.round(3)  # DSSAT reports to 2-3 decimals: what is below is float32 noise (368.2999945 mm)
@@ -311,7 +311,7 @@ def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str],
              "searched for.", "", "## How each policy was made", "", _markdown(made),
              "## Our policies", "", _markdown(table),
              f"## Beside the paper's {PAPER_TABLE.get(site, 'tables')}", "",
-             f"The paper's rows (`{PAPER_SOURCE}`, results/paper/) and ours (`{TABLE_SOURCE}`), grouped by the "
+             f"The paper's rows (`{PAPER_SOURCE}`, lmag_core/results/reported/) and ours (`{TABLE_SOURCE}`), grouped by the "
              f"reward trained on; `{NOT_TRAINED}`: a cell of the paper we have no policy for yet. The paper "
              "reports no leaching. Read the order within a source, not dollars across sources: another DSSAT "
              "build and set-up, and far less training (notebooks/04_paper_results.ipynb says why).", "",
@@ -320,20 +320,21 @@ def write_policy_table(site: str, table: pd.DataFrame, about: Mapping[str, str],
     return csv, md
 
 
-def write_ablation_tables(about: Mapping[str, str], folder: str | Path = TABLES) -> Path:
-    """Write ``<folder>/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
+def write_ablation_tables(about: Mapping[str, str], results: str | Path | None = None) -> Path:
+    """Write ``<results>/tables/tables_4_5.md``: :func:`ablation_tables` with a header of ``about`` (what made it)."""
     table4, table5 = (t.assign(**{c: [f"{v:.0f}" if pd.notna(v) else "" for v in t[c]] for c in ("seasons", "paper_RF1")})
-                      for t in ablation_tables())
+                      for t in ablation_tables(results=results))
     made = []
-    for name in dict.fromkeys(src[1] for *_, src in ablation_rows()[0] + ablation_rows()[1] if src[0] == "cell"):  # in order
-        grid = experiment_table(name)
+    for name in dict.fromkeys(src[1] for *_, src in sum(ablation_rows(results), ()) if src[0] == "cell"):  # in order
+        grid = experiment_table(name, results)
         done = grid.loc[grid["state"] == "done"] if grid is not None else grid
         made.append(f"`lmag experiment run {name}`, commits "
                     f"{', '.join(sorted({short_commit(c) for c in done['commit']}))}" if done is not None and len(done)
                     else f"`{name}` not run yet")
-    template = (Path(folder) / ABLATION_TEMPLATE).read_text()
+    folder = results_folder(results) / "tables"
+    template = (folder / ABLATION_TEMPLATE).read_text()
     text = template.format(about="\n".join(f"- {key}: {value}" for key, value in about.items()), made="; ".join(made),
                            table4=_markdown(table4), table5=_markdown(table5))
-    path = Path(folder) / "tables_4_5.md"
+    path = folder / "tables_4_5.md"
     runs.write_atomic(path, text)
     return path
