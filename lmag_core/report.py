@@ -35,14 +35,15 @@ def full_commit(stamp: dict | None = None) -> str:
 
 
 def short_commit(stamp: dict | str | None = None) -> str:
-    """A stamp (or a recorded ``<hash>[-dirty]``) as ``d23ed4a`` or ``d23ed4a-dirty``; ``unknown`` without one.
+    """A stamp (or a recorded ``<hash>[-dirty]``, ``<hash>[+dirty]``) as ``d23ed4a`` or ``d23ed4a-dirty``; ``unknown``
+    without one.
     No argument: this checkout's."""
     stamp = commit_stamp() if stamp is None else stamp
     if isinstance(stamp, dict):
         commit, dirty = stamp.get("commit"), bool(stamp.get("dirty"))
-    else:
-        commit, marker, _ = str(stamp).partition("-dirty")
-        dirty = bool(marker)
+    else:  # records say "<hash>-dirty" or, a grid's table, "<hash>+dirty"
+        commit = str(stamp).removesuffix("-dirty").removesuffix("+dirty")
+        dirty = commit != str(stamp)
     if not commit or commit == "unknown":
         return "unknown"
     return commit[:SHORT] + ("-dirty" if dirty else "")

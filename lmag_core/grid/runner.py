@@ -36,7 +36,7 @@ from lmag_core.grid.cell import (
     run_cell,
 )
 from lmag_core.grid.spec import Cell, Grid, load_grid
-from lmag_core.report import fmt, to_markdown
+from lmag_core.report import fmt, short_commit, to_markdown
 from lmag_core.results import results_folder, run_curve
 from lmag_core.training import runs
 
@@ -266,11 +266,11 @@ def write_table(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Path
     table.to_csv(csv, index=False)
     curves = write_curves(grid, runs_dir, results_dir)
     e = grid.cells[0].evaluation
-    commits = sorted({_short_commit(c) for c in table["commit"].dropna() if c})
+    commits = sorted({short_commit(c) for c in table["commit"].dropna() if c})
     shown = table.drop(columns=["command", "stopped", "train_minutes"]).rename(columns={
         "wall_minutes": "minutes", "n_kg_ha": "N (kg/ha)", "irrigation_mm": "W (mm)", "yield_kg_ha": "yield (kg/ha)",
         "leaching_kg_ha": "leaching (kg/ha)"})
-    shown["commit"] = shown["commit"].map(_short_commit)
+    shown["commit"] = shown["commit"].map(lambda c: short_commit(c) if isinstance(c, str) and c else c)
     shown = shown.astype(object).where(shown.notna(), "-")  # a cell not done has no metrics yet
     done = int((table["state"] == "done").sum())
     weather = e.weather or "the site's default"
@@ -306,12 +306,6 @@ def write_curves(grid: Grid, runs_dir: str | Path = RUNS, results_dir: str | Pat
     table[["cell", *(c for c in table.columns if c != "cell")]].to_csv(path, index=False)
     return path
 
-
-def _short_commit(commit: object) -> object:
-    """'f928662a7fdf+dirty' for a full hash (+dirty); anything else (no commit) as it is."""
-    if not isinstance(commit, str) or not commit:
-        return commit
-    return commit[:12] + ("+dirty" if commit.endswith("+dirty") else "")
 
 
 def _shown_path(path: Path) -> str:
