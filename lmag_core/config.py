@@ -4,6 +4,11 @@
 ``X | None``, nested config dataclasses) and names the field that is wrong; the CLI, the Python API and the
 widgets all build configs through it, so they share that one check. Range checks live in each config's
 ``__post_init__``.
+
+Removed options: a config class lists each field it no longer has in ``RETIRED``, with its default, the one
+value that trains as today's code does. ``from_saved`` (what reads a stored config: a run's ``config.json``, a
+saved agent's, a shipped policy's record) drops such a key at that value, so the configs stored with the
+shipped policies keep loading; another value is refused, naming the key. ``from_dict`` refuses them all.
 """
 
 from __future__ import annotations
@@ -85,6 +90,7 @@ class JSONConfig:
     """Mixin for a config dataclass: ``to_dict``/``from_dict``/``to_json``/``from_json``, typed and nested."""
 
     format_version: ClassVar[int] = 1
+    RETIRED: ClassVar[dict[str, Any]] = {}  # removed field -> the default it had (see the module docstring)
 
     def to_dict(self) -> dict:
         return {"format_version": self.format_version, **asdict(self)}
@@ -116,6 +122,31 @@ class JSONConfig:
         except ValueError as err:  # a range check in __post_init__
             raise ConfigError(f"{cls.__name__}: {err}") from None
 
+    @classmethod
+    def from_saved(cls, data: dict):
+        """``from_dict`` of a stored config: RETIRED keys at their defaults are dropped first (nested configs'
+        too); one at another value raises ConfigError naming it."""
+        return cls.from_dict(cls._without_retired(data))
+
+    @classmethod
+    def _without_retired(cls, data: dict) -> dict:
+        if not isinstance(data, dict):
+            return data  # from_dict says what is wrong with it
+        data = dict(data)
+        for key, default in cls.RETIRED.items():
+            if key not in data:
+                continue
+            value = data.pop(key)
+            if value != default or isinstance(value, bool) != isinstance(default, bool):
+                raise ConfigError(f"{cls.__name__}.{key} is not an option any more: a saved config may hold it only "
+                                  f"at its default {_shown(default)}, not {_shown(value)}")
+        hints = typing.get_type_hints(cls)
+        for f in fields(cls):
+            hint = hints[f.name]
+            if isinstance(hint, type) and issubclass(hint, JSONConfig) and f.name in data:
+                data[f.name] = hint._without_retired(data[f.name])
+        return data
+
     def replace(self, **changes):
         """A copy with ``changes``, checked like ``from_dict`` (nested configs accept dicts of changes)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -139,6 +170,6 @@ class JSONConfig:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:  # missing, not text, not JSON
             raise ConfigError(f"{path}: not a readable {cls.__name__} JSON file ({err})") from None
         try:
-            return cls.from_dict(data)
+            return cls.from_saved(data)
         except ConfigError as err:
             raise ConfigError(f"{path}: {err}") from None

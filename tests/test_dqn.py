@@ -154,21 +154,18 @@ def test_update_moves_online_only_until_target_sync(observations, agent_name, op
     assert any(not torch.equal(v, target_before[k]) for k, v in dqn.target_network.state_dict().items())
 
 
-@pytest.mark.parametrize("scale", [1.0, 0.1])
-def test_encoder_layers_step_at_their_fraction_of_the_heads_rate(observations, scale):
-    # Adam's first step moves each weight by about lr * sign(gradient): the largest move shows each group's rate
-    config = DQNConfig.for_agent("lm", "lab", learning_rate=1e-3, grad_clamp=None, encoder_lr_scale=scale,
-                                 lm={"mode": "top-k", "top_k": 1})
+def test_the_trained_encoder_layers_step_at_the_heads_rate(observations):
+    # Adam's first step moves each weight by about lr * sign(gradient): the largest move shows each part's rate
+    config = DQNConfig.for_agent("lm", "lab", learning_rate=1e-3, grad_clamp=None, lm={"mode": "top-k", "top_k": 1})
     agent = make_agent(config, 9)
     dqn = DQN(agent, config)
-    assert [g["lr_scale"] for g in dqn.optimizer.param_groups] == ([1.0] if scale == 1.0 else [1.0, scale])
     before = {k: v.clone() for k, v in agent.network.state_dict().items()}
     dqn.update(_batch(agent, observations))
     moved = {part: max(float((v - before[k]).abs().max()) for k, v in agent.network.state_dict().items()
                        if k.startswith(part)) for part in ("head.", "upper.", "lower.")}
     assert moved["lower."] == 0.0  # frozen
     assert moved["head."] == pytest.approx(1e-3, rel=0.05)
-    assert moved["upper."] == pytest.approx(1e-3 * scale, rel=0.05)
+    assert moved["upper."] == pytest.approx(1e-3, rel=0.05)
 
 
 @pytest.mark.parametrize("agent_name", ["mlp", "lm"])

@@ -15,8 +15,8 @@ from lmag_core.agents import (
     LMQNetworkConfig,
     load_encoder,
 )
+from lmag_core.agents.feature_cache import FeatureCache
 from lmag_core.agents.lm_models import Backbone, layer_mask, run_layer, run_layer_first_token
-from lmag_core.agents.lm_qnetwork import FeatureCache
 from lmag_core.errors import ModelNotAvailableError
 from lmag_core.text import make_encoder
 from lmag_core.text.tokens import default_token_table, load_tokenizer
@@ -339,93 +339,9 @@ def test_random_minilm_is_minilm_without_its_pretrained_weights_and_seeded(minil
     assert not torch.allclose(a.state_dict()[weight], pretrained[weight], atol=1e-2)
 
 
-@pytest.mark.parametrize("mode", ["frozen", "top-k"])
-def test_input_norm_standardises_the_head_input_and_is_saved(minilm, mode, tmp_path):
-    net = network(minilm, mode=mode, pooling="cls", input_norm=True, seed=3)
-    ids = compact_ids(64)
-    with torch.no_grad():
-        raw = net.head_input(ids)
-        before = net.q_values(ids)
-        net.fit_input_norm(ids)
-        standardised = net.head[0](net.head_input(ids))
-        after = net.q_values(ids)
-    # a frozen encoder's [CLS] vectors share one large common part: fitted, every dimension is centred
-    assert raw.mean(0).abs().max() > 1.0
-    assert standardised.mean(0).abs().max() < 1e-4
-    unclamped = net.head[0].std > net.head[0].MIN_STD  # nearly constant dimensions keep a floor on std
-    assert unclamped.float().mean() > 0.9
-    assert torch.allclose(standardised.std(0)[unclamped], torch.ones(int(unclamped.sum())), atol=1e-3)
-    assert not torch.allclose(after, before)
-    np.testing.assert_allclose(net.q_values(ids, use_cache=False).detach(), after, atol=1e-4)
-    net.save_pretrained(tmp_path / "ckpt")
-    loaded = LMQNetwork.from_pretrained(tmp_path / "ckpt")
-    with torch.no_grad():
-        np.testing.assert_allclose(loaded.q_values(ids), after, atol=1e-5)
-
-
-def test_input_norm_off_leaves_fit_a_no_op(minilm):
-    net = network(minilm, mode="frozen", pooling="cls")
-    ids = compact_ids(8)
-    with torch.no_grad():
-        q = net.q_values(ids)
-        net.fit_input_norm(ids)
-        np.testing.assert_allclose(net.q_values(ids), q, atol=0)
-
-
-def test_project_pooling_keeps_a_slot_per_token_and_caches_the_token_vectors(minilm):
-    net = network(minilm, mode="frozen", pooling="project", token_dim=8, input_norm=True, seed=1)
-    ids = compact_ids(16)
-    with torch.no_grad():
-        net.fit_input_norm(ids)
-        q = net.q_values(ids)
-        assert q.shape == (16, 25)
-        store = next(iter(net.cache._stores.values()))
-        assert store.data.shape[1:] == (27, 384)  # the frozen token vectors; the projection trains
-        np.testing.assert_allclose(net.q_values(ids, use_cache=False), q, atol=1e-4)
-    assert net.head[1][0].project.weight.requires_grad
-    # each variable has its own slot: changing one value moves that token's slot most (attention spreads a
-    # little of the change to the others)
-    other = ids.copy()
-    other[:, 5] = default_token_table().ids(np.array([[7] * 25]))[0, 5]
-    with torch.no_grad():
-        a, b = (net.head[1][0](net.head[0](net.head_input(x))).reshape(16, 27, 8) for x in (ids, other))
-    change = (a - b).abs().mean(dim=(0, 2))
-    assert int(change.argmax()) == 5
-    with pytest.raises(ValueError, match="project pooling needs exactly 27 tokens"):
-        net.q_values(ids[:, :20])
-
-
-def test_input_norm_global_scale_centres_and_divides_every_dimension_by_one_std(minilm, tmp_path):
-    net = network(minilm, mode="frozen", pooling="mean", input_norm=True, input_norm_scale="global", seed=3)
-    ids = compact_ids(64)
-    with torch.no_grad():
-        raw = net.head_input(ids)
-        net.fit_input_norm(ids)
-        scaled = net.head[0](net.head_input(ids))
-        after = net.q_values(ids)
-    std = net.head[0].std
-    assert torch.all(std == std[0])  # one std for all dimensions: no direction is stretched more than another
-    centred = raw - raw.mean(0)
-    np.testing.assert_allclose(float(std[0]), float(centred.pow(2).mean().sqrt()), rtol=2e-2)  # n-1 vs n
-    assert scaled.mean(0).abs().max() < 1e-4
-    np.testing.assert_allclose(float(scaled.pow(2).mean().sqrt()), 1.0, rtol=2e-2)
-    # the directions keep their relative sizes, unlike per-dimension standardisation
-    np.testing.assert_allclose(scaled.std(0) / scaled.std(0).max(), centred.std(0) / centred.std(0).max(), atol=1e-4)
-    net.save_pretrained(tmp_path / "ckpt")
-    loaded = LMQNetwork.from_pretrained(tmp_path / "ckpt")
-    assert loaded.config.input_norm_scale == "global"
-    with torch.no_grad():
-        np.testing.assert_allclose(loaded.q_values(ids), after, atol=1e-5)
-
-
-def test_input_norm_scale_must_be_known():
-    with pytest.raises(ValueError, match="input_norm_scale must be one of"):
-        LMQNetworkConfig(input_norm_scale="layer")
-
-
 def test_the_frozen_part_stays_in_eval_mode_when_the_network_trains(minilm):
-    net = network(minilm, mode="top-k", top_k=1, backbone_dropout=True)
-    assert any(isinstance(m, torch.nn.Dropout) and m.p > 0 for m in net.lower.modules())  # kept by the option
+    net = network(minilm, mode="top-k", top_k=1)
+    assert all(m.p == 0 for m in net.modules() if isinstance(m, torch.nn.Dropout))  # a deterministic Q
     net.train()
     assert net.training and all(m.training for m in net.upper.modules()) and net.head.training
     assert not any(m.training for m in (*net.embeddings.modules(), *net.lower.modules()))

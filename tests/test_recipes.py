@@ -1,19 +1,17 @@
-"""Training recipes as data, n-step transitions, batched acting, demonstration seasons, the MLP's input
-standardisation, and a short lab run that learns."""
+"""Training recipes as data, n-step transitions, batched acting, demonstration seasons, and a short lab run
+that learns."""
 
 from dataclasses import asdict
 
 import numpy as np
 import pytest
-import torch
 
 from lmag_core import DSSATMaizeEnv
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQNConfig
-from lmag_core.agents.policy import Agent, make_agent, split_batch
+from lmag_core.agents.policy import make_agent, split_batch
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.agents.replay import NStepWindow
-from lmag_core.env.actions import NOTHING
 from lmag_core.env.sites import Site, available_sites, get_site
 from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
@@ -76,33 +74,6 @@ def observations():
     return out
 
 
-class AlwaysIrrigates:
-    """Greedy Q-values that always pick 'irrigate 6 mm', so every stretch of 'nothing' is exploration's."""
-
-    def q_values_batch(self, states: np.ndarray) -> np.ndarray:
-        q = np.zeros((len(states), 25), dtype=np.float32)
-        q[:, 5] = 1.0
-        return q
-
-
-def _stretches_of_nothing(config: DQNConfig, skipping: np.ndarray | None, days: int = 20_000) -> list[int]:
-    rng, states = np.random.default_rng(0), np.zeros((4, 9), dtype=np.float32)
-    actions = np.stack([select_actions(AlwaysIrrigates(), states, 0.05, rng, config, skipping) for _ in range(days)])
-    return [len(r) for env in actions.T for r in "".join("0" if a == NOTHING else "x" for a in env).split("x") if r]
-
-
-def test_an_exploring_nothing_is_held_for_zipf_distributed_stretches():
-    """explore_skip_days: an exploring 'nothing' is held for n ~ Zipf(2) days, capped; without it, for one day."""
-    held = _stretches_of_nothing(DQNConfig.for_agent("mlp", "lab", explore_skip_days=30), np.zeros(4, dtype=np.int64))
-    counts = np.bincount(held)
-    assert counts[1] > counts[2] > counts[3] > counts[5] > 0 and 30 <= max(held) < 60  # draws can abut
-    assert 0.3 < np.mean(np.array(held) > 1) < 0.5  # Zipf(2): P(n > 1) = 1 - 6/π² = 0.39
-    lab, counter = DQNConfig.for_agent("mlp", "lab"), np.zeros(4, dtype=np.int64)
-    plain = _stretches_of_nothing(lab, counter)
-    assert (counter == 0).all() and np.mean(np.array(plain) > 1) < 0.1  # two exploring days in a row: rare
-    assert plain == _stretches_of_nothing(lab, None)  # off, the counter changes nothing: the same draws as before
-
-
 class AppliesBoth:
     """Greedy Q-values that always pick 'N 120 kg/ha and 18 mm' (action 5 * 3 + 3)."""
 
@@ -125,18 +96,6 @@ def test_explore_omit_leaves_out_the_greedy_days_n_and_water_each_with_its_proba
     assert (select_actions(AppliesBoth(), states, 0.0, rng, off) == 18).all()
     with pytest.raises(ConfigError, match="explore_omit"):
         DQNConfig.for_agent("lm", "lab", explore_omit=1.5)
-
-
-def test_explore_omit_n_days_holds_an_n_omission_so_it_is_not_made_up():
-    """explore_omit_n_days: after an N omission starts, the greedy N is left out for that many days."""
-    config = DQNConfig.for_agent("lm", "lab", explore_omit=0.05, explore_omit_n_days=100)
-    rng, states, omitting = np.random.default_rng(0), np.zeros((8, 9), dtype=np.float32), np.zeros(8, dtype=np.int64)
-    actions = np.stack([select_actions(AppliesBoth(), states, 0.0, rng, config, omitting=omitting)
-                        for _ in range(300)])
-    for env in (actions % 5 == 0).T:  # True on days without N
-        starts = np.flatnonzero(env & ~np.r_[False, env[:-1]])
-        assert len(starts) >= 1 and all(env[s:s + 100].all() for s in starts)  # each omission holds 100 days
-    assert abs(np.mean(actions // 5 == 0) - 0.05) < 0.02  # water: still one day at a time
 
 
 @pytest.mark.parametrize("agent", ["mlp", "lm"])
@@ -216,40 +175,3 @@ def test_demonstration_settings_are_checked():
         DQNConfig(demo_epsilon=1.5)
     with pytest.raises(ConfigError, match="demo_seasons must be"):
         DQNConfig(demo_seasons=-1)
-
-
-def test_mlp_input_norm_standardises_the_state_and_is_saved(observations, tmp_path):
-    """mlp_input_norm: the state standardised by statistics fitted on states, clipped at 5 sd, saved with the weights."""
-    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=2, mlp_input_norm=True)
-    agent = make_agent(config, 9)
-    states = agent.preprocess_batch(observations)
-    before = agent.q_values_batch(states)
-    np.testing.assert_allclose(before, make_agent(config.replace(mlp_input_norm=False), 9).q_values_batch(states))
-    agent.fit_to_states(states)
-    norm = agent.network.norm
-    standardised = norm(torch.from_numpy(states)).numpy()
-    unclamped = (norm.std > norm.MIN_STD).numpy()
-    assert unclamped.sum() >= 5  # the season's moving values: water, N, crop growth
-    np.testing.assert_allclose(standardised.mean(0), 0.0, atol=1e-5)
-    np.testing.assert_allclose(standardised.std(0, ddof=1)[unclamped], 1.0, atol=1e-4)
-    assert not np.allclose(agent.q_values_batch(states), before)
-    flooded = dict(observations[-1], cumsumfert=10_000.0)  # an exploring season's N: clipped, not extrapolated
-    n = agent.state_names.index("cumsumfert")
-    assert norm(torch.from_numpy(agent.preprocess_batch([flooded])))[0, n] == norm.clip == 5.0
-    for compact in (False, True):
-        loaded = Agent.load(agent.save(tmp_path / f"agent-{compact}", compact=compact))
-        assert loaded.input_norm and torch.allclose(loaded.network.norm.std, norm.std, rtol=1e-3)
-        np.testing.assert_allclose(loaded.q_values_batch(states), agent.q_values_batch(states), atol=1e-2 if compact else 0)
-    target = agent.make_target()
-    assert torch.equal(target.norm.mean, norm.mean) and target.norm is not norm
-
-
-def test_mlp_input_norm_is_fitted_once_before_the_first_update(tmp_path):
-    config = DQNConfig.for_agent("mlp", "lab", site="florida", seed=0, episodes=2, max_episode_steps=30,
-                                 learning_starts=40, batch_size=16, buffer_size=400, demo_seasons=0,
-                                 checkpoint_every=1, mlp_input_norm=True)
-    run = train(config, tmp_path / "run", progress=False)
-    norm = load_policy(run, "latest").network.norm
-    assert norm.mean.abs().max() > 0 and (norm.std != 1.0).any()  # fitted on the first 40 transitions' states
-    resumed = load_policy(train(resume=run, episodes=3, progress=False), "latest").network.norm
-    assert torch.equal(resumed.mean, norm.mean) and torch.equal(resumed.std, norm.std)  # not fitted again

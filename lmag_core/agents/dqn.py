@@ -11,6 +11,7 @@ seasons (the first ``demo_seasons`` played by a baseline policy with noise, as i
 Named sets of values are recipes (:mod:`lmag_core.agents.recipes`): ``DQNConfig.for_agent("mlp", "lab")``.
 
 The config is data: ``to_json``/``from_json`` round-trip it with a version stamp; unknown keys raise.
+``USER_KNOBS`` names the fields a user sets and no recipe chooses.
 """
 
 from __future__ import annotations
@@ -31,6 +32,30 @@ from lmag_core.errors import ConfigError
 AGENTS = ("lm", "mlp")
 LOSSES = ("mse", "huber")
 
+# The fields a user sets for a run and no recipe chooses; every other field is a recipe's value or a grid's
+# (tests/test_config_fields.py checks that each field is one of the three).
+USER_KNOBS = (
+    "site",  # where the season is grown (lmag train --site)
+    "weather",  # which weather series the site plays (--weather)
+    "reward",  # what the agent is paid for (--reward, --weights)
+    "env_mode",  # what the agent controls, the rest by the site's baseline (--env-mode; the paper's Table 4)
+    "max_episode_steps",  # short seasons for quick checks (--max-episode-steps)
+    "agent",  # which Q-network (--agent)
+    "mlp_hidden_sizes",  # the MLP's layers (--hidden; the paper's Table 5 compares 3 and 5)
+    "recipe",  # which named set of the other values (--recipe)
+    "episodes",  # the training budget in seasons (--episodes)
+    "seed",  # the run's one seed (--seed)
+    "n_envs",  # DSSAT workers: as many as the machine has cores to spare (--n-envs)
+    "torch_threads",  # the learner's threads: the machine's cores again
+    "checkpoint_every",  # how many seasons a kill may cost
+    "eval_episodes",  # seasons per greedy evaluation: more for a stochastic weather series
+    "eval_seed",  # the greedy evaluations' seasons
+    "demo_policy",  # who demonstrates: the site's baseline unless the user names another
+    "extra",  # the user's notes, stored with the run
+    "grad_clamp",  # the paper's clamp at 1 (both recipes keep it); None turns it off
+    "epsilon_start",  # ε's start, 1 in both recipes: lower it to resume exploring less
+    "epsilon_decay",  # the paper's per-season ε decay, which epsilon_decay_steps replaces in the lab recipe
+)
 
 
 @dataclass
@@ -38,6 +63,9 @@ class DQNConfig(JSONConfig):
     """A training run: environment, agent and DQN hyperparameters (defaults: the paper's LM reference code)."""
 
     format_version = 2  # 2: the LM settings nested in `lm`
+    # options no longer offered, at the defaults they had: a stored config may hold them (JSONConfig.from_saved)
+    RETIRED = {"mlp_input_norm": False, "encoder_lr_scale": 1.0, "gradient_steps": 1, "explore_skip_days": None,
+               "explore_omit_n_days": 1}
 
     # environment
     site: str = "florida-1982"  # site name (lmag_core.sites): florida, florida-1982, zaragoza-1995
@@ -48,7 +76,6 @@ class DQNConfig(JSONConfig):
     # agent
     agent: str = "lm"  # 'lm' (language model reading compact text) or 'mlp' (the traditional agent)
     mlp_hidden_sizes: tuple[int, ...] = (256, 256, 256)  # MLP hidden layers (paper: 3 x 256; ablation: 5)
-    mlp_input_norm: bool = False  # standardise the MLP's inputs, fitted once on the first replayed states (paper: no)
     dueling: bool = False  # Q-network ends in value + advantage streams (MLP and LM head; paper: no)
     lm: LMQNetworkConfig = field(default_factory=LMQNetworkConfig)  # the LM Q-network (seq_len, seed: set per run)
     # run
@@ -64,9 +91,7 @@ class DQNConfig(JSONConfig):
     learning_rate: float = 1e-5  # Adam step size
     learning_rate_final: float | None = None  # set: the step size falls linearly to this over lr_decay_updates
     lr_decay_updates: int = 100_000  # updates over which the step size falls to learning_rate_final
-    encoder_lr_scale: float = 1.0  # the LM's trainable encoder layers step at this fraction of the head's rate
     train_frequency: int = 16  # environment steps between updates
-    gradient_steps: int = 1  # updates each time one is due (replay ratio = gradient_steps / train_frequency)
     learning_starts: int | None = None  # transitions stored before the first update; None: batch_size
     target_network_frequency: int = 128  # environment steps between target updates
     tau: float = 1.0  # target update rate: 1.0 hard copy (paper); <1 soft (Polyak) update
@@ -83,16 +108,9 @@ class DQNConfig(JSONConfig):
     epsilon_decay_steps: int | None = None  # set: ε falls linearly to epsilon_min over this many env steps
     explore_n_prob: float | None = None  # set: a random action applies N with this probability (else uniform)
     explore_w_prob: float | None = None  # set: a random action irrigates with this probability (else uniform)
-    # set: a random 'nothing' is held for n days, n ~ Zipf(2) up to this (ε-z-greedy, Dabney et al. 2021, for
-    # omissions only): exploring leaves out whole stretches of the greedy schedule's applications
-    explore_skip_days: int | None = None
-    # set: on a greedy day that applies N (water), the N (water) is left out with this probability, the rest of
-    # the season played greedily: seasons one application short of the greedy schedule, whose returns the
-    # return bound carries to those days at once (ε-greedy changes the whole action, and seldom on those days)
+    # set: on a greedy day each N dose and each irrigation is left out with this probability: seasons one
+    # application short of the greedy schedule, which ε-greedy seldom plays (it changes the whole action)
     explore_omit: float | None = None
-    # an N omission holds this many days (longer than a season: no more N that season); measured, a one-day
-    # omission was made up by a later greedy dose (docs/training.md, "Leaving out an application")
-    explore_omit_n_days: int = 1
     n_step: int = 1  # n-step returns: rewards summed over n steps before bootstrapping (paper: 1)
     demo_seasons: int = 0  # the first seasons are played by demo_policy, each day noised (paper: 0, none)
     demo_policy: str | None = None  # the demonstrator: a baseline name (lmag_core.env.baselines); None: the site's
@@ -134,14 +152,10 @@ class DQNConfig(JSONConfig):
             "checkpoint_every",
             "eval_episodes",
             "n_step",
-            "gradient_steps",
             "lr_decay_updates",
-            "explore_omit_n_days",
         ):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
-        if not 0.0 < self.encoder_lr_scale <= 1.0:
-            raise ConfigError(f"encoder_lr_scale must lie in (0, 1], got {self.encoder_lr_scale}")
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"tau must lie in (0, 1], got {self.tau}")
         if not 0.0 <= self.epsilon_min <= self.epsilon_start <= 1.0:
@@ -165,8 +179,6 @@ class DQNConfig(JSONConfig):
                 raise ConfigError(f"{name} must lie in [0, 1] or be None, got {getattr(self, name)}")
         if self.explore_omit is not None and not 0.0 <= self.explore_omit <= 1.0:
             raise ConfigError(f"explore_omit must lie in [0, 1] or be None, got {self.explore_omit}")
-        if self.explore_skip_days is not None and int(self.explore_skip_days) < 1:
-            raise ConfigError(f"explore_skip_days must be a positive integer or None, got {self.explore_skip_days!r}")
         if self.epsilon_decay_steps is not None and self.epsilon_decay_steps < 1:
             raise ConfigError(f"epsilon_decay_steps must be a positive integer or None, got {self.epsilon_decay_steps}")
         try:  # refused before anything is written: a run on weights whose returns are not finite learns nan
@@ -214,7 +226,7 @@ class DQN:
         self.target_network = agent.make_target()
         self.trainable = agent.trainable_parameters()  # collected once: walking the LM's module tree costs ms
         # foreach: one kernel per step for all tensors, the same arithmetic as the per-tensor loop (tested)
-        self.optimizer = torch.optim.Adam(self._parameter_groups(), lr=config.learning_rate, foreach=True)
+        self.optimizer = torch.optim.Adam(self.trainable, lr=config.learning_rate, foreach=True)
         # what a sync moves: the tensors the two networks do not share. The LM's frozen encoder (22M weights) is
         # shared with the target, so copying or averaging it onto itself changed nothing and cost more than the
         # rest of an update.
@@ -226,20 +238,6 @@ class DQN:
         ]
         self._sync_pairs = ([t for t, _ in self.synced], [o for _, o in self.synced])
         self.updates = 0
-
-    def _parameter_groups(self) -> list[dict]:
-        """One group (every trainable weight), or the LM's head and its trainable encoder layers apart, the
-        layers at ``encoder_lr_scale`` of the rate: fine-tuning's usual lower rate for pretrained weights
-        (measured, not in the recipe: docs/training.md)."""
-        head = getattr(self.q_network, "head", None)
-        if self.config.encoder_lr_scale == 1.0 or head is None:
-            return [{"params": self.trainable, "lr_scale": 1.0}]
-        in_head = {id(p) for p in head.parameters()}
-        groups = [
-            {"params": [p for p in self.trainable if id(p) in in_head], "lr_scale": 1.0},
-            {"params": [p for p in self.trainable if id(p) not in in_head], "lr_scale": self.config.encoder_lr_scale},
-        ]
-        return [g for g in groups if g["params"]]
 
     def td_target(self, samples: ReplaySamples) -> torch.Tensor:
         c = self.config
@@ -280,7 +278,7 @@ class DQN:
         """One gradient step on a batch; returns the loss and the mean Q of the taken actions."""
         c = self.config
         for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate() * group.get("lr_scale", 1.0)  # checkpoints before lr_scale: 1
+            group["lr"] = self.learning_rate()
         target = self.td_target(samples)
         q = (
             self.agent.q_of(self.q_network, samples.observations)

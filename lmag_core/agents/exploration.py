@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lmag_core.env.actions import N_ACTIONS, NOTHING, from_levels, levels
+from lmag_core.env.actions import N_ACTIONS, from_levels, levels
 
 
 def random_actions(rng: np.random.Generator, n: int, config) -> np.ndarray:
@@ -25,46 +25,20 @@ def random_actions(rng: np.random.Generator, n: int, config) -> np.ndarray:
     return from_levels(n_level, level(config.explore_w_prob))
 
 
-def select_actions(agent, states: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   config, skipping: np.ndarray | None = None,
-                   omitting: np.ndarray | None = None) -> np.ndarray:
-    """collect: ε-greedy actions for all environments, from one batched Q-network forward.
-
-    ``skipping`` (with ``config.explore_skip_days``): days each environment still holds an exploring
-    'nothing'; updated in place. Such a day does nothing, and a new exploring 'nothing' holds for n days.
-    ``omitting`` (with ``config.explore_omit``): days each environment still leaves out the greedy N; updated
-    in place.
-    """
+def select_actions(agent, states: np.ndarray, epsilon: float, rng: np.random.Generator, config) -> np.ndarray:
+    """collect: ε-greedy actions for all environments, from one batched Q-network forward; with
+    ``config.explore_omit``, the greedy actions' applications are left out with that probability."""
     n = len(states)
     explore = rng.random(n) < epsilon
     randoms = random_actions(rng, n, config)
-    if skipping is not None and config.explore_skip_days is not None:
-        held = skipping > 0
-        skipping[held] -= 1
-        starts = explore & ~held & (randoms == NOTHING)
-        skipping[starts] = np.minimum(rng.zipf(2.0, size=int(starts.sum())), config.explore_skip_days) - 1
-        explore, randoms = explore | held, np.where(held, NOTHING, randoms)
     greedy = agent.q_values_batch(states).argmax(axis=1) if not explore.all() else randoms
     if config.explore_omit is not None:
-        greedy = omit_applications(greedy, rng, config.explore_omit, config.explore_omit_n_days, omitting, explore)
+        greedy = omit_applications(greedy, rng, config.explore_omit)
     return np.where(explore, randoms, greedy).astype(np.int64)
 
 
-def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float, n_days: int = 1,
-                      omitting: np.ndarray | None = None, exploring: np.ndarray | None = None) -> np.ndarray:
-    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``.
-
-    With ``omitting`` (days left, per environment, updated in place) an N omission on a day that is not
-    ``exploring`` goes on for ``n_days`` days: every greedy N dose in them is left out.
-    """
+def omit_applications(actions: np.ndarray, rng: np.random.Generator, p: float) -> np.ndarray:
+    """``actions`` with each non-zero N dose and each non-zero irrigation left out with probability ``p``."""
     n_level, w_level = levels(actions)
     drop_n, drop_w = rng.random(len(actions)) < p, rng.random(len(actions)) < p
-    if omitting is not None and n_days > 1:
-        held = omitting > 0
-        omitting[held] -= 1
-        starts = drop_n & ~held & (n_level > 0)
-        if exploring is not None:
-            starts &= ~exploring
-        omitting[starts] = n_days - 1
-        drop_n |= held
     return from_levels(np.where(drop_n, 0, n_level), np.where(drop_w, 0, w_level))

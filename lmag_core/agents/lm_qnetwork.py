@@ -3,9 +3,7 @@
 ``LMQNetwork`` = encoder (e.g. all-MiniLM-L6-v2, DistilBERT) + head ``pooled -> 512 -> 256 -> 25`` (ReLU,
 built by ``mlp_layers`` like the MLP agent's network).
 Pooling: ``flatten`` (the paper: all 27 token vectors concatenated, head input 27 * hidden), ``cls`` (the
-[CLS] vector), ``mean`` (masked mean, for variable-length descriptive text) or ``project`` (each token vector
-projected to ``token_dim`` by one trained linear layer shared by all positions, then concatenated: flatten's
-one-slot-per-variable layout at a fraction of its width).
+[CLS] vector) or ``mean`` (masked mean, for variable-length descriptive text).
 
 Training modes (``LMQNetworkConfig.mode``), chosen for CPUs:
 
@@ -18,8 +16,8 @@ Training modes (``LMQNetworkConfig.mode``), chosen for CPUs:
 With ``cls`` pooling the last layer computes only the [CLS] position (``run_layer_first_token``): the same
 Q-values for about a fifth of that layer's work.
 
-In ``top-k`` and ``frozen`` mode the frozen part runs in eval mode (no dropout) so cached and uncached
-forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
+The encoder's dropout is off (a deterministic Q); in ``top-k`` and ``frozen`` mode the frozen part also runs
+in eval mode, so cached and uncached forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
 features instead of token ids.
 
 DQN's online and target networks are ``net = LMQNetwork(config)`` and ``target = net.make_target()``. They
@@ -40,8 +38,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
-from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from lmag_core.agents.feature_cache import FeatureCache
 from lmag_core.agents.lm_models import (
     MINILM,
     Backbone,
@@ -58,15 +56,13 @@ from lmag_core.agents.lm_models import (
     run_layer,
     run_layer_first_token,
 )
-from lmag_core.agents.mlp import Standardise, mlp_layers
+from lmag_core.agents.mlp import mlp_layers
 from lmag_core.config import JSONConfig
 
 # The one list of each choice of LMQNetworkConfig (mode, pooling); the training config and CLI import them.
 MODES = ("full", "top-k", "frozen")
-POOLINGS = ("flatten", "cls", "mean", "project")
-INPUT_NORM_SCALES = ("dimension", "global")  # input_norm: each dimension by its own std, or all by one
+POOLINGS = ("flatten", "cls", "mean")
 FROZEN_DTYPES = ("float32", "bfloat16")
-PER_TOKEN = ("flatten", "project")  # poolings that keep one slot per token: the text's length is fixed
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 BACKBONE_DIR = "backbone"
@@ -81,127 +77,36 @@ class LMQNetworkConfig(JSONConfig):
     run's seed.
     """
 
+    # options no longer offered, at the defaults they had: a stored config may hold them (JSONConfig.from_saved)
+    RETIRED = {"token_dim": 16, "backbone_dropout": False, "input_norm": False, "input_norm_scale": "dimension"}
+
     encoder: str = MINILM  # encoder name or local folder, resolved by load_encoder
     mode: str = "full"  # MODES: 'full' fine-tuning, 'top-k' (top_k layers + head train), 'frozen' (head only)
     top_k: int = 1  # trainable top layers in 'top-k' mode
     pooling: str = "flatten"  # POOLINGS: 'flatten' (paper: all token vectors concatenated), 'cls' or 'mean'
     seq_len: int = 27  # token count the flatten head expects ([CLS] + 25 values + [SEP] for Florida)
-    token_dim: int = 16  # 'project' pooling: each token's vector is projected to this many values
     hidden_sizes: tuple[int, ...] = (512, 256)  # head layers after pooling (paper: 512, 256)
     n_actions: int = 25  # discrete actions (5 N doses x 5 irrigation amounts)
     dueling: bool = False  # head ends in value + advantage streams (set from the training config's `dueling`)
     seed: int = 0  # seeds the head (and the random-distilbert encoder)
-    backbone_dropout: bool = False  # keep the encoder's dropout in trainable layers (off: deterministic Q)
     cache_size: int = 10_000  # cached states; MiniLM: 41 kB each (top-k, frozen+flatten), 1.5 kB pooled
-    # standardise each head input dimension with a mean and std fitted once on the first replayed states
-    # (fit_input_norm): a frozen encoder's pooled vectors are mostly one common vector (florida, mean pooling:
-    # 92 %), the state in small per-dimension changes (RMS ~0.06). Per dimension it sank earlier probes; the
-    # 'global' scale, run on the LM recipe, was worse on both sites (docs/training.md, "The head's input, centred")
-    input_norm: bool = False
-    # 'global': centre each dimension but divide all by one std (the centred vectors' RMS), so the common
-    # vector goes and the state's changes reach unit size without stretching a direction the first states
-    # hardly moved (per dimension, such a direction is scaled up to 100x and can blow up on later states)
-    input_norm_scale: str = "dimension"
-    # the frozen part's arithmetic ('top-k', 'frozen'): 'bfloat16' runs its matmuls under CPU autocast, 3x
-    # faster where the CPU has bf16 units, features off by ~2 % of their state-driven spread (docs/text_and_lm.md);
-    # the cached features, the trained layers and the head stay float32
+    # the frozen part's matmuls ('top-k', 'frozen'): 'bfloat16' under CPU autocast, 3x faster on bf16 units,
+    # features off by ~2 % of their state-driven spread (docs/text_and_lm.md); the trained part stays float32
     frozen_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.input_norm_scale not in INPUT_NORM_SCALES:
-            raise ValueError(f"input_norm_scale must be one of {INPUT_NORM_SCALES}, got {self.input_norm_scale!r}")
         if self.frozen_dtype not in FROZEN_DTYPES:
             raise ValueError(f"frozen_dtype must be one of {FROZEN_DTYPES}, got {self.frozen_dtype!r}")
         if self.pooling not in POOLINGS:
             raise ValueError(f"pooling must be one of {POOLINGS}, got {self.pooling!r}")
-        for name in ("top_k", "seq_len", "token_dim", "n_actions", "cache_size"):
+        for name in ("top_k", "seq_len", "n_actions", "cache_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if any(h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
-
-
-class FeatureCache:
-    """Bounded LRU cache of frozen-layer hidden states, keyed by the bytes of (token ids, attention mask).
-
-    Rows of one sequence length live in one preallocated tensor, so a batch is gathered with a single
-    ``index_select``; each sequence length has its own store of at most ``capacity`` rows.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = int(capacity)
-        self._stores: dict[int, _LRUStore] = {}
-        self.hits = 0
-        self.misses = 0
-
-    def __len__(self) -> int:
-        return sum(len(s.slots) for s in self._stores.values())
-
-    def get(
-        self, ids: np.ndarray, mask: np.ndarray, compute: Callable[[np.ndarray], torch.Tensor]
-    ) -> torch.Tensor:
-        """Features of every row of ``ids``; ``compute(row_indices)`` fills the misses in one batch."""
-        length = ids.shape[1]
-        keyed = np.ascontiguousarray(np.concatenate([ids, mask], axis=1).astype(np.int32))
-        keys = [row.tobytes() for row in keyed]
-        if len(set(keys)) > self.capacity:
-            raise ValueError(
-                f"a batch of {len(set(keys))} distinct states exceeds the cache size {self.capacity}"
-            )
-        store = self._stores.get(length)
-        slots = [None] * len(keys) if store is None else store.touch(keys)
-        missing: dict[bytes, int] = {}
-        for i, (key, slot) in enumerate(zip(keys, slots, strict=True)):
-            if slot is None and key not in missing:
-                missing[key] = i
-        self.misses += len(missing)
-        self.hits += len(keys) - len(missing)
-        if missing:
-            rows = np.fromiter(missing.values(), dtype=np.int64)
-            computed = compute(rows)
-            if store is None:
-                store = self._stores[length] = _LRUStore(self.capacity, computed.shape[1:], computed.dtype)
-            new_slots = dict(zip(missing, store.insert(list(missing), computed), strict=True))
-            slots = [new_slots[k] if s is None else s for k, s in zip(keys, slots, strict=True)]
-        return store.data.index_select(0, torch.as_tensor(slots, dtype=torch.long))
-
-
-class _LRUStore:
-    """Rows of one shape in a growing tensor; ``slots`` maps key -> row, least recently used first."""
-
-    def __init__(self, capacity: int, row_shape: torch.Size, dtype: torch.dtype) -> None:
-        self.capacity = capacity
-        self.slots: OrderedDict[bytes, int] = OrderedDict()
-        self.data = torch.empty((min(capacity, 1024), *row_shape), dtype=dtype)
-
-    def touch(self, keys: list[bytes]) -> list[int | None]:
-        out = []
-        for key in keys:
-            slot = self.slots.get(key)
-            if slot is not None:
-                self.slots.move_to_end(key)
-            out.append(slot)
-        return out
-
-    def insert(self, keys: list[bytes], rows: torch.Tensor) -> list[int]:
-        slots = []
-        for key in keys:
-            if len(self.slots) < self.capacity:
-                slot = len(self.slots)
-                if slot >= self.data.shape[0]:
-                    grown = min(self.capacity, 2 * self.data.shape[0])
-                    self.data = torch.cat(
-                        [self.data, self.data.new_empty((grown - self.data.shape[0], *self.data.shape[1:]))]
-                    )
-            else:
-                _, slot = self.slots.popitem(last=False)  # evict the least recently used
-            self.slots[key] = slot
-            slots.append(slot)
-        self.data[torch.as_tensor(slots, dtype=torch.long)] = rows.detach()
-        return slots
 
 
 class LMQNetwork(nn.Module):
@@ -227,21 +132,14 @@ class LMQNetwork(nn.Module):
         self.embeddings = backbone.embeddings
         self.lower = nn.ModuleList(backbone.layers[:n_frozen])  # frozen unless mode='full'
         self.upper = nn.ModuleList(backbone.layers[n_frozen:])  # always trained
-        if not config.backbone_dropout:
-            for module in (*self.embeddings.modules(), *self.lower.modules(), *self.upper.modules()):
-                if isinstance(module, nn.Dropout):
-                    module.p = 0.0
+        for module in (*self.embeddings.modules(), *self.lower.modules(), *self.upper.modules()):
+            if isinstance(module, nn.Dropout):
+                module.p = 0.0  # a deterministic Q: acting and the TD target read the same network
         if self.frozen_cached:
             self.embeddings.requires_grad_(False)
             self.lower.requires_grad_(False)
-        head_inputs = {"flatten": config.seq_len * self.hidden_size, "project": config.seq_len * config.token_dim}
-        pooled = head_inputs.get(config.pooling, self.hidden_size)
+        pooled = config.seq_len * self.hidden_size if config.pooling == "flatten" else self.hidden_size
         self.head = mlp_layers(pooled, config.hidden_sizes, config.n_actions, config.seed, config.dueling)  # "head.*"
-        if config.pooling == "project":  # the projection is trained: it is the head's first layer
-            self.head = nn.Sequential(TokenProjection(self.hidden_size, config.token_dim, config.seed), self.head)
-        if config.input_norm:  # "head.0.mean"/"head.0.std", then the layers as "head.1.*"
-            shape = (config.seq_len, self.hidden_size) if config.pooling == "project" else (pooled,)
-            self.head = nn.Sequential(Standardise(shape), self.head)
         self.cache = FeatureCache(config.cache_size) if self.frozen_cached else None
         if self.frozen_cached:  # frozen parts never use dropout, so cached features stay valid
             self.embeddings.eval()
@@ -354,10 +252,9 @@ class LMQNetwork(nn.Module):
             )
 
     def _pool(self, hidden: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        if self.config.pooling in PER_TOKEN:
+        if self.config.pooling == "flatten":
             self._check_flatten_length(hidden.shape[1])
-            # 'project' hands the head every token's vector: its first layer projects and concatenates them
-            return hidden.reshape(hidden.shape[0], -1) if self.config.pooling == "flatten" else hidden
+            return hidden.reshape(hidden.shape[0], -1)
         if self.config.pooling == "cls":
             return hidden[:, 0]
         weights = mask.to(hidden.dtype).unsqueeze(-1)
@@ -366,7 +263,7 @@ class LMQNetwork(nn.Module):
     def head_input(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
         """The pooled vectors (N, pooled size) the head reads; the cache serves frozen layers."""
         ids, mask = self._inputs(input_ids, attention_mask)
-        if self.config.pooling in PER_TOKEN:  # fail before any encoder work
+        if self.config.pooling == "flatten":  # fail before any encoder work
             self._check_flatten_length(ids.shape[1])
         if self.config.mode == "frozen":  # nothing trains before the head: cache its pooled input
             return self._cached(ids, mask, use_cache, self._frozen_head_input)
@@ -375,17 +272,6 @@ class LMQNetwork(nn.Module):
     def q_values(self, input_ids, attention_mask=None, use_cache: bool = True) -> torch.Tensor:
         """Q-values (N, n_actions) of token ids (N, length) or (length,); the cache serves frozen layers."""
         return self.head(self.head_input(input_ids, attention_mask, use_cache))
-
-    def fit_input_norm(self, input_ids, attention_mask=None, batch: int = 512) -> None:
-        """With ``input_norm``: fit the head's standardisation to the head inputs of these states (once,
-        before the first update; the statistics are then fixed and saved with the head)."""
-        if not self.config.input_norm:
-            return
-        ids, mask = self._inputs(input_ids, attention_mask)
-        with torch.no_grad():
-            pooled = torch.cat([self.head_input(ids[i:i + batch], mask[i:i + batch])
-                                for i in range(0, len(ids), batch)])
-        self.head[0].fit(pooled, per_dimension=self.config.input_norm_scale == "dimension")
 
     def forward(self, input_ids, attention_mask=None) -> torch.Tensor:
         return self.q_values(input_ids, attention_mask)
@@ -416,7 +302,7 @@ class LMQNetwork(nn.Module):
         """Write config, encoder config and weights (safetensors) into ``directory``.
 
         ``compact`` (a shipped policy, :mod:`lmag_core.policies.shipped`): only ``trained_keys``, parameters in float16
-        (buffers, e.g. the head's input statistics, as they are), and no encoder config; ``config.encoder``
+        (buffers as they are), and no encoder config; ``config.encoder``
         names the encoder, whose frozen part loading takes from the local copy. Refused in 'full' mode, where
         that compact copy would hold the whole encoder.
         """
@@ -450,7 +336,7 @@ class LMQNetwork(nn.Module):
         from lmag_core.agents.weights import load_exactly
 
         directory = Path(directory)
-        config = LMQNetworkConfig.from_dict(json.loads((directory / CONFIG_FILE).read_text()))
+        config = LMQNetworkConfig.from_saved(json.loads((directory / CONFIG_FILE).read_text()))
         if compact:
             if config.mode == "full":
                 raise ValueError("config.json asks for mode 'full', which has no compact form")
@@ -463,19 +349,6 @@ class LMQNetwork(nn.Module):
         net = cls(config, encoder_model=model)
         net.load_state_dict(load_file(directory / WEIGHTS_FILE), strict=True)
         return net
-
-
-class TokenProjection(nn.Module):
-    """(N, length, hidden) -> (N, length * dim): one linear map shared by every token, then concatenated."""
-
-    def __init__(self, hidden: int, dim: int, seed: int) -> None:
-        super().__init__()
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed + 1)  # not the MLP layers' draws
-            self.project = nn.Linear(hidden, dim)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.project(x).flatten(1)
 
 
 def _long_tensor(values, device: torch.device) -> torch.Tensor:

@@ -4,8 +4,7 @@ Inputs are the flattened state (``lmag_core.variables.flat_names``: 25 values fo
 23 for Zaragoza's 7) mapped affinely with each variable's schema range: ``(x - low) / (high - low)``, so a
 value inside its range lies in [0, 1]. That scaling clips nothing (a value beyond its range stays informative).
 The ranges hold every value a season can reach (cumsumfert up to 12,000 kg N/ha), so the values a managed
-season takes fill a small part of them: 40 kg N is 0.003 of cumsumfert's. ``input_norm`` then standardises
-each input with statistics fitted once on the first replayed states, clipped at ±5 sd (:class:`Standardise`).
+season takes fill a small part of them: 40 kg N is 0.003 of cumsumfert's.
 
 ``mlp_layers`` builds the seeded ReLU stack of this network and also the head of ``LMQNetwork``.
 """
@@ -35,34 +34,6 @@ class StateScaler:
 
     def __call__(self, obs) -> np.ndarray:
         return ((flatten(obs, self.names, self.n_layers) - self.low) / self.span).astype(np.float32)
-
-
-class Standardise(nn.Module):
-    """``(x - mean) / std`` per dimension, with fixed statistics (buffers) set by :meth:`fit`; ``clip``: the
-    result is clamped to [-clip, clip] standard deviations."""
-
-    MIN_STD = 1e-2  # a dimension nearly constant in the fitted states must not blow up when it moves later
-
-    def __init__(self, shape: tuple[int, ...], clip: float | None = None) -> None:
-        super().__init__()
-        self.clip = clip
-        self.register_buffer("mean", torch.zeros(shape))
-        self.register_buffer("std", torch.ones(shape))
-
-    def fit(self, x: torch.Tensor, per_dimension: bool = True) -> None:
-        """Fit mean and std to the rows of ``x``; ``per_dimension=False``: one std for every dimension, the
-        RMS of the centred values."""
-        self.mean.copy_(x.mean(0))
-        if len(x) < 2:
-            self.std.copy_(torch.ones_like(self.std))
-        elif per_dimension:
-            self.std.copy_(x.std(0).clamp(min=self.MIN_STD))
-        else:
-            self.std.fill_(float(x.var(0).mean().sqrt().clamp(min=self.MIN_STD)))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        z = (x - self.mean) / self.std
-        return z if self.clip is None else z.clamp(-self.clip, self.clip)
 
 
 class DuelingOutput(nn.Module):
@@ -103,18 +74,12 @@ def mlp_layers(n_inputs: int, hidden_sizes: Sequence[int], n_outputs: int, seed:
 class MLPQNetwork(nn.Module):
     """Q(s, ·): ``n_inputs -> hidden_sizes (ReLU) -> n_actions``; the paper uses three layers of 256."""
 
-    NORM_CLIP = 5.0  # standard deviations (``input_norm``)
-
     def __init__(
         self, n_inputs: int, hidden_sizes: Sequence[int] = (256, 256, 256), n_actions: int = 25, seed: int = 0,
-        dueling: bool = False, input_norm: bool = False,
+        dueling: bool = False,
     ) -> None:
         super().__init__()
         self.net = mlp_layers(n_inputs, hidden_sizes, n_actions, seed, dueling)  # "net.*" keys in checkpoints
-        # "norm.mean"/"norm.std" when set. Clipped: fitted on demonstration seasons (N up to ~800 kg/ha), an
-        # exploring season's 10,000 kg is ~50 sd, and unclipped the greedy policy followed the network's
-        # extrapolation there (a florida run's greedy seasons applied 10,000 kg N/ha from season 50 on)
-        self.norm = Standardise((int(n_inputs),), clip=self.NORM_CLIP) if input_norm else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x if self.norm is None else self.norm(x))
+        return self.net(x)

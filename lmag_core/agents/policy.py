@@ -95,10 +95,6 @@ class Agent(ABC):
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.network.parameters() if p.requires_grad]
 
-    def fit_to_states(self, states: np.ndarray) -> None:
-        """Fit what depends on the data, once, before the first update (the MLP's or LM head's ``input_norm``)."""
-        return None
-
     # snapshots: what a greedy evaluation in another process needs ------------------------------------
     def trained_keys(self) -> list[str]:
         """State-dict names of what training changes (the whole network; an LM's without its frozen part)."""
@@ -205,23 +201,21 @@ class Agent(ABC):
 
 
 class MLPAgent(Agent):
-    """The paper's traditional agent: an MLP on the state scaled by the schema ranges (``input_norm``: then
-    standardised by statistics fitted once, before the first update, on the replayed states)."""
+    """The paper's traditional agent: an MLP on the state scaled by the schema ranges."""
 
     kind = "mlp"
     state_dtype = np.dtype(np.float32)
 
     def __init__(self, n_layers: int, hidden_sizes: Sequence[int] = (256, 256, 256), seed: int = 0,
-                 dueling: bool = False, input_norm: bool = False) -> None:
+                 dueling: bool = False) -> None:
         super().__init__(n_layers)
         self.scaler = StateScaler(self.n_layers)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
-        self.seed, self.dueling, self.input_norm = int(seed), bool(dueling), bool(input_norm)
+        self.seed, self.dueling = int(seed), bool(dueling)
         self.network = self._network()
 
     def _network(self) -> MLPQNetwork:
-        return MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling,
-                           input_norm=self.input_norm)
+        return MLPQNetwork(self.scaler.size, self.hidden_sizes, seed=self.seed, dueling=self.dueling)
 
     @property
     def state_size(self) -> int:
@@ -239,17 +233,12 @@ class MLPAgent(Agent):
         return target
 
     def copy_with(self, weights: dict[str, torch.Tensor]) -> MLPAgent:
-        agent = MLPAgent(self.n_layers, self.hidden_sizes, self.seed, self.dueling, self.input_norm)
+        agent = MLPAgent(self.n_layers, self.hidden_sizes, self.seed, self.dueling)
         agent.load_snapshot(weights)
         return agent
 
-    def fit_to_states(self, states: np.ndarray) -> None:
-        if self.input_norm:
-            self.network.norm.fit(torch.from_numpy(np.asarray(states, dtype=np.float32)))
-
     def _meta(self) -> dict:
-        meta = {**super()._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
-        return {**meta, "input_norm": True} if self.input_norm else meta  # earlier agent.json files stay as they were
+        return {**super()._meta(), "hidden_sizes": list(self.hidden_sizes), "seed": self.seed, "dueling": self.dueling}
 
     def _save_weights(self, directory: Path, compact: bool) -> None:
         save_weights(self.network.state_dict(), directory / MLP_WEIGHTS, compact=compact)
@@ -258,11 +247,10 @@ class MLPAgent(Agent):
     def _load(cls, directory: Path, meta: dict, compact: bool = False) -> MLPAgent:
         from safetensors.torch import load_file
 
-        known = {"n_layers", "hidden_sizes", "seed", "dueling", "input_norm"}
+        known = {"n_layers", "hidden_sizes", "seed", "dueling"}
         if set(meta) - known:
             raise RunFileError(directory / AGENT_FILE, f"unknown keys {sorted(set(meta) - known)}")
-        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta.get("seed", 0), meta.get("dueling", False),
-                    meta.get("input_norm", False))
+        agent = cls(meta["n_layers"], meta["hidden_sizes"], meta["seed"], meta["dueling"])
         if compact:  # every tensor, float16 values into the float32 parameters
             load_exactly(agent.network, directory / MLP_WEIGHTS, agent.network.state_dict(),
                          "ship the agent again (lmag ship --replace), or restore the folder from a copy")
@@ -286,7 +274,7 @@ class LMAgent(Agent):
         seq_len = len(self.state_names) + 2  # [CLS] + one token per value + [SEP]
         if network is None:
             config = lm_config or LMQNetworkConfig(seq_len=seq_len)
-            if config.pooling in ("flatten", "project") and config.seq_len != seq_len:
+            if config.pooling == "flatten" and config.seq_len != seq_len:
                 raise ValueError(
                     f"{config.pooling} pooling with {self.n_layers} soil layers needs seq_len={seq_len}, "
                     f"got {config.seq_len}"
@@ -316,9 +304,6 @@ class LMAgent(Agent):
         agent.load_snapshot(weights)
         return agent
 
-    def fit_to_states(self, states: np.ndarray) -> None:
-        self.network.fit_input_norm(torch.from_numpy(np.asarray(states)))
-
     def _save_weights(self, directory: Path, compact: bool) -> None:
         self.network.save_pretrained(directory / LM_DIR, compact=compact)
 
@@ -334,7 +319,6 @@ class LMAgent(Agent):
 def make_agent(config, n_layers: int) -> Agent:
     """The agent a :class:`~lmag_core.agents.dqn.DQNConfig` describes, for a site with ``n_layers`` soil layers."""
     if config.agent == "mlp":
-        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed, dueling=config.dueling,
-                        input_norm=config.mlp_input_norm)
+        return MLPAgent(n_layers, config.mlp_hidden_sizes, seed=config.seed, dueling=config.dueling)
     lm = config.lm.replace(seq_len=len(flat_names(n_layers)) + 2, seed=config.seed, dueling=config.dueling)
     return LMAgent(n_layers, lm)

@@ -108,7 +108,7 @@ def trained_on(name: str, registry: Path = REGISTRY):
     """The :class:`~lmag_core.agents.dqn.DQNConfig` that trained the shipped policy ``name`` (its site, mode, ...)."""
     from lmag_core.agents.dqn import DQNConfig
 
-    return DQNConfig.from_dict(entry(name, registry)["source"]["config"])
+    return DQNConfig.from_saved(entry(name, registry)["source"]["config"])  # stored: may hold retired keys
 
 
 # -- files -----------------------------------------------------------------------------------------------

@@ -44,7 +44,7 @@ from tqdm.auto import tqdm
 
 from lmag_core.agents.demonstrations import Demonstrations
 from lmag_core.agents.dqn import DQN, DQNConfig
-from lmag_core.agents.exploration import omit_applications, random_actions, select_actions
+from lmag_core.agents.exploration import random_actions, select_actions
 from lmag_core.agents.policy import split_batch
 from lmag_core.agents.replay import NStepWindow, ReplayBuffer, SeasonReturns
 from lmag_core.env.rewards import PRESETS
@@ -100,10 +100,7 @@ def learn(dqn: DQN, replay: ReplayBuffer, config: DQNConfig, state: TrainState, 
     def due(every: int) -> int:
         return state.global_step // every - steps_before // every
 
-    n_updates = due(config.train_frequency) * config.gradient_steps if len(replay) >= config.min_transitions else 0
-    if n_updates and dqn.updates == 0:  # before the first update: fit what depends on the data to the states so far
-        dqn.agent.fit_to_states(replay.observations[:len(replay)])
-        dqn.target_network.load_state_dict(dqn.q_network.state_dict())
+    n_updates = due(config.train_frequency) if len(replay) >= config.min_transitions else 0
     for _ in range(n_updates):
         stats = dqn.update(replay.sample(config.batch_size))
         if not math.isfinite(stats["loss"]):
@@ -168,6 +165,43 @@ class _Session:
         return self.elapsed0 + time.time() - self.started
 
 
+class _Seasons:
+    """Each environment's season in progress: its tally, its n-step window and its ledger of returns, and the
+    demonstrations (which env plays one)."""
+
+    def __init__(self, config: DQNConfig, episodes_done: int) -> None:
+        self.config = config
+        self.totals = [self._new_tally() for _ in range(config.n_envs)]
+        self.demos = Demonstrations(config, config.n_envs, episodes_done)
+        for i in range(config.n_envs):
+            self.demos.start_season(i)
+        self.windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
+        self.ledgers = [SeasonReturns(config.gamma) for _ in range(config.n_envs)]  # each row's return to harvest
+
+    def _new_tally(self) -> tuple[SeasonTotals, float]:
+        return SeasonTotals(extra={TRAINING_RETURN: self.config.reward}), time.time()
+
+    def store(self, replay: ReplayBuffer, resetting: np.ndarray, states: np.ndarray, actions: np.ndarray,
+              rewards: np.ndarray, next_states: np.ndarray, terminations: np.ndarray, truncations: np.ndarray,
+              infos: dict) -> None:
+        """store: each env's (n-step) transitions in the replay, and the step in its tally; a reset step only
+        begins the env's next season."""
+        for i in range(self.config.n_envs):
+            if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
+                self.totals[i] = self._new_tally()
+                self.demos.start_season(i)
+                continue
+            ended = bool(terminations[i] or truncations[i])
+            self.ledgers[i].step(rewards[i])
+            for *transition, done, horizon in self.windows[i].push(states[i], actions[i], rewards[i],
+                                                                   next_states[i], bool(terminations[i]), ended):
+                repeats = self.config.terminal_repeats if done else 1
+                self.ledgers[i].stored([replay.add(*transition, done, horizon) for _ in range(repeats)])
+            if ended:
+                self.ledgers[i].finish(replay, harvested=bool(terminations[i]))
+            self.totals[i][0].add(info_at(infos, i), bool(terminations[i]))
+
+
 def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
           callback: Callable[[str, dict], bool] | None, evaluator: BackgroundEvaluator | None) -> Path:
     """Steps 1-5 until ``config.episodes`` seasons are done (or the callback stops them).
@@ -180,33 +214,21 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
                                              learner.replay, learner.rng)
     session = _Session(run_dir, learner, state, callback, evaluator, elapsed0=state.elapsed_s)
     _resubmit(session)
-
-    def new_season() -> tuple[SeasonTotals, float]:
-        return SeasonTotals(extra={TRAINING_RETURN: config.reward}), time.time()
-
     bar = tqdm(total=config.episodes, initial=state.episodes_done, disable=not progress, desc="episodes",
                dynamic_ncols=True)
     obs, _ = envs.reset(seed=config.seed + RESEED_STRIDE * state.episodes_done)
     observations = split_batch(obs)  # one dict per env: what a demonstrating baseline reads
     states = agent.preprocess_batch(observations)
-    seasons = [new_season() for _ in range(config.n_envs)]
-    demos = Demonstrations(config, config.n_envs, state.episodes_done)
-    for i in range(config.n_envs):
-        demos.start_season(i)
-    windows = [NStepWindow(config.n_step, config.gamma) for _ in range(config.n_envs)]
-    ledgers = [SeasonReturns(config.gamma) for _ in range(config.n_envs)]  # each row's return to harvest
+    seasons = _Seasons(config, state.episodes_done)
     resetting = np.zeros(config.n_envs, dtype=bool)  # envs whose next step is an autoreset step
-    skipping = np.zeros(config.n_envs, dtype=np.int64)  # days left of an exploring stretch of 'nothing'
-    omitting = np.zeros(config.n_envs, dtype=np.int64)  # days left of an N omission (explore_omit_n_days)
     due_from = state.global_step  # updates are due for the steps from here to state.global_step
     try:
         while state.episodes_done < config.episodes:
             # 1. collect
             epsilon = config.epsilon(state.episodes_done, state.global_step)
-            skipping[resetting] = 0  # a stretch ends with its season
-            omitting[resetting] = 0
-            actions = select_actions(agent, states, epsilon, rng, config, skipping, omitting)
-            actions = demos.actions(observations, actions, ~resetting, rng, lambda n: random_actions(rng, n, config))
+            actions = select_actions(agent, states, epsilon, rng, config)
+            actions = seasons.demos.actions(observations, actions, ~resetting, rng,
+                                            lambda n: random_actions(rng, n, config))
             # 3. update, while DSSAT runs the step: what the transitions stored so far made due
             next_obs, rewards, terminations, truncations, infos = _step_while(
                 envs, actions, functools.partial(learn, dqn, replay, config, state, due_from))
@@ -218,37 +240,13 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
             if not np.isfinite(rewards[~resetting]).all():
                 raise TrainingDivergedError(f"season {state.episodes_done + 1}: the reward {config.reward!r} "
                                             f"gave {rewards.tolist()}; choose finite reward weights")
-            for i in range(config.n_envs):
-                if resetting[i]:  # this step only reset env i: nothing to store, a new season begins
-                    seasons[i] = new_season()
-                    demos.start_season(i)
-                    continue
-                ended = bool(terminations[i] or truncations[i])
-                ledgers[i].step(rewards[i])
-                for *transition, done, horizon in windows[i].push(states[i], actions[i], rewards[i],
-                                                                   next_states[i], bool(terminations[i]), ended):
-                    ledgers[i].stored([replay.add(*transition, done, horizon)
-                                       for _ in range(config.terminal_repeats if done else 1)])
-                if ended:
-                    ledgers[i].finish(replay, harvested=bool(terminations[i]))
-                seasons[i][0].add(info_at(infos, i), bool(terminations[i]))
+            seasons.store(replay, resetting, states, actions, rewards, next_states, terminations, truncations, infos)
             state.global_step += int((~resetting).sum())
 
             # 4-5. finished seasons: log, evaluate, checkpoint
             stop = _collect_evaluations(session)
-            for i in np.flatnonzero((terminations | truncations) & ~resetting):
-                if state.episodes_done >= config.episodes:
-                    break
-                totals, started_s = seasons[i]
-                row = episode_row(state, totals, int(i), epsilon, started_s, session.elapsed(),
-                                  demos.playing(i)).to_dict()
-                state.episodes_done += 1
-                runs.append_log(run_dir, EPISODE_LOG, row)
-                bar.update(1)
-                bar.set_postfix(ret=f"{row['return']:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
-                stop = _end_of_episode(row, session) or stop
-                if stop or state.episodes_done >= config.episodes:
-                    break
+            finished = np.flatnonzero((terminations | truncations) & ~resetting)
+            stop = _log_seasons(session, seasons, finished, epsilon, bar, stop)
             if stop or state.episodes_done >= config.episodes:  # an evaluation back, or a season, said so
                 learn(dqn, replay, config, state, due_from)  # the last step's updates, then the checkpoint
                 _finish(session)
@@ -258,6 +256,27 @@ def _loop(run_dir: Path, learner: Learner, state: TrainState, progress: bool,
     finally:
         bar.close()
     return run_dir
+
+
+def _log_seasons(session: _Session, seasons: _Seasons, finished: np.ndarray, epsilon: float, bar: tqdm,
+                 stop: bool) -> bool:
+    """log each season that just ended, then evaluate and checkpoint after it, until ``config.episodes`` are
+    done or one asks to ``stop`` (the callback, now or on an evaluation before); returns ``stop``."""
+    config, state = session.learner.config, session.state
+    for i in finished:
+        if state.episodes_done >= config.episodes:
+            break
+        totals, started_s = seasons.totals[i]
+        row = episode_row(state, totals, int(i), epsilon, started_s, session.elapsed(),
+                          seasons.demos.playing(i)).to_dict()
+        state.episodes_done += 1
+        runs.append_log(session.run_dir, EPISODE_LOG, row)
+        bar.update(1)
+        bar.set_postfix(ret=f"{row['return']:.0f}", eps=f"{epsilon:.3f}", yld=row["yield_kg_ha"])
+        stop = _end_of_episode(row, session) or stop
+        if stop or state.episodes_done >= config.episodes:
+            break
+    return stop
 
 
 def _step_while(envs: gym.vector.VectorEnv, actions: np.ndarray, work: Callable[[], None]) -> tuple:
@@ -331,5 +350,5 @@ def _finish(session: _Session) -> None:
 
 __all__ = ["CONFIG_FILE", "EPISODE_FIELDS", "EPISODE_LOG", "EVAL_LOG", "EpisodeRow", "Learner", "TrainState",
            "build_agent", "checkpoint_dir", "episode_row", "learn", "load_checkpoint", "make_vector_env",
-           "omit_applications", "open_run", "random_actions", "read_config", "read_log", "restore", "save_checkpoint",
+           "open_run", "random_actions", "read_config", "read_log", "restore", "save_checkpoint",
            "select_actions", "train"]
