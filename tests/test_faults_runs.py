@@ -118,38 +118,18 @@ def test_damaged_run_file_is_one_line_and_the_folder_is_untouched(run, name):
     assert snapshot(run) == before
 
 
-def make_legacy(run: Path) -> None:
-    """The run as the format before run.json and checksums wrote it: pointers hold folder names only."""
+def test_a_pointer_without_checksums_or_a_run_without_run_json_is_refused(run):
+    """Every run has run.json and checksummed pointers from its start: without them nothing loads from it."""
+    (run / "latest.json").write_text(json.dumps({"checkpoint": "latest-ep000002", "run_id": runs.run_id(run)}))
+    with pytest.raises(RunFileError, match="latest.json: has no checksums"):
+        runs.verify_checkpoint(run, "latest")
     (run / "run.json").unlink()
-    for name in ("latest.json", "best.json"):
-        folder = json.loads((run / name).read_text())["checkpoint"]
-        (run / name).write_text(json.dumps({"checkpoint": folder}) + "\n")
-
-
-def test_a_legacy_checkpoint_is_checked_file_by_file_as_it_loads(run):
-    """Without checksums, loading itself names the bad file: a torn state.json, then the fallback's rng file."""
-    make_legacy(run)
-    (run / "latest.json").write_text(json.dumps({"checkpoint": "latest-ep000002",
-                                                 "previous": {"checkpoint": "latest-ep000001"}}))
-    (latest(run) / "state.json").write_text("{")
-    (latest(run, "latest-ep000001") / "rng.safetensors").write_bytes(b"x")
+    with pytest.raises(RunFileError, match="run.json: missing"):
+        load_policy(run, "best")
     before = snapshot(run)
     result = lmag("train", "--resume", run, "--no-progress")
-    one_line_error(result, 1, f"{latest(run) / 'state.json'}: damaged or not the expected file",
-                   "rng.safetensors")
+    one_line_error(result, 1, f"lmag train: error: {run / 'run.json'}: missing", "restore it from a copy")
     assert snapshot(run) == before
-
-
-def test_a_legacy_run_resumes_and_gains_run_id_and_checksums(run):
-    make_legacy(run)
-    assert load_policy(run).n_layers == 9  # not checked by checksum, but loadable
-    result = lmag("train", "--resume", run, "--episodes", "3", "--no-progress")
-    assert result.returncode == 0, result.stderr
-    rid = runs.run_id(run)
-    for name in ("latest.json", "best.json"):
-        pointer = json.loads((run / name).read_text())
-        assert pointer["run_id"] == rid and pointer["files"]
-    assert [r["episode"] for r in read_log(run / EPISODE_LOG)] == [0, 1, 2]
 
 
 def test_damaged_best_checkpoint_names_the_file_and_the_other_checkpoint(run, capsys):

@@ -63,6 +63,15 @@ from lmag_core.config import JSONConfig
 MODES = ("full", "top-k", "frozen")
 POOLINGS = ("flatten", "cls", "mean")
 FROZEN_DTYPES = ("float32", "bfloat16")
+# The fields a user sets and no recipe chooses (tests/test_config_fields.py: every field is a recipe's, a
+# grid's, the agent's or one of these)
+USER_KNOBS = (
+    "encoder",  # which language model reads the state (lmag train --encoder; the ablations' random MiniLM)
+    "top_k",  # how many top layers 'top-k' mode trains (--top-k)
+    "hidden_sizes",  # the head's layers: the paper's 512-256 unless the user tries another
+    "n_actions",  # the head's outputs: lmag's 25 actions (lmag_core.env.actions), for a network used on its own
+)
+SET_BY_AGENT = ("seq_len", "seed", "dueling")  # make_agent sets these from the site and the training config
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 BACKBONE_DIR = "backbone"

@@ -100,9 +100,7 @@ class ReplayBuffer:
                 f"checkpoint holds {n} transitions, more than the buffer capacity {self.capacity}"
             )
         for name in ("observations", "next_observations", "actions", "rewards", "dones", "horizons", "returns"):
-            # checkpoints before n-step returns have no horizons (all 1), those before season returns none (NaN)
-            if name in tensors:
-                getattr(self, name)[:n] = tensors[name].numpy()
+            getattr(self, name)[:n] = tensors[name].numpy()
         self.pos, self.full = int(pos), bool(full)
 
     def counters(self) -> dict:
@@ -110,7 +108,7 @@ class ReplayBuffer:
 
     def load_counters(self, data: dict) -> None:
         self.pos, self.full = int(data["pos"]), bool(data["full"])
-        self.writes = int(data.get("writes", len(self)))  # before season returns: as many as are held
+        self.writes = int(data["writes"])
         self.rng.bit_generator.state = data["rng"]
 
 

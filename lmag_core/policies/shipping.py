@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import time
 from dataclasses import dataclass
@@ -41,7 +40,6 @@ from lmag_core.training import runs
 RESULT_FIELDS = ("n_kg_ha", "irrigation_mm", "yield_kg_ha", "leaching_kg_ha", "return",
                  "RF1", "RF2", "RF3", "RF4", "RF5", "steps")
 EVAL_SEED = 0
-CHECKPOINT_SEASONS = re.compile(r"-ep(\d+)$")  # training names checkpoint folders <which>-ep<episodes done>
 
 
 @dataclass
@@ -87,8 +85,6 @@ def find_source(source: str | Path, which: str = "best", config=None) -> Source:
             for pointed in runs.checkpoint_entries(run_dir, name):
                 if pointed["checkpoint"] == checkpoint and "episodes_done" in pointed:
                     seasons = int(pointed["episodes_done"])
-    if seasons is None and checkpoint and (found := CHECKPOINT_SEASONS.search(checkpoint)):
-        seasons = int(found.group(1))  # a legacy pointer records only the folder
     rid = runs.run_id(run_dir) if run_dir is not None else None
     return Source(agent_dir, config, run_dir, checkpoint, rid, seasons)
 

@@ -1,4 +1,4 @@
-"""The run folder: its layout, its logs, atomic writes, checkpoint pointers and the lock (one place; no torch here).
+"""The run folder: its layout, its logs, atomic writes and checkpoint pointers (one place; no torch here).
 
 A training run is a folder::
 
@@ -9,11 +9,11 @@ A training run is a folder::
         evaluations.jsonl        greedy evaluations (when the config's eval_every > 0)
         latest.json, best.json   pointers to checkpoint folders, each replaced atomically
         checkpoints/<folder>/    agent/ (agent.json + safetensors) and, for 'latest', the learner's state
-        lock                     while a process trains the run: its pid (an flock held by that process)
+        lock                     while a process trains the run: its pid (lmag_core.training.lock)
 
 A pointer is ``{"checkpoint": <folder>, "run_id": ..., "episodes_done": n, "files": {<path>: <sha256>}}``:
 the folder's name (only a folder directly inside this run's ``checkpoints/``) and the checksum of every
-file in it. ``latest.json`` also keeps the checkpoint before it as ``"previous"``, so that a resume whose
+file in it; a pointer without them was not written by this run's training and is refused. ``latest.json`` also keeps the checkpoint before it as ``"previous"``, so that a resume whose
 latest checkpoint is damaged falls back to it. :func:`verify_checkpoint` checks a pointer against its
 folder; a pointer with another run's id, a path out of ``checkpoints/`` or a file whose checksum differs is
 refused with a :class:`RunFileError` that names the file and what to do.
@@ -22,9 +22,8 @@ A checkpoint folder is written under a temporary name and renamed; a pointer is 
 and ``os.replace``d, so a kill at any moment leaves the previous checkpoint usable. An *agent folder* is the
 ``agent/`` part alone (``agent.json`` plus weights): what ``save`` writes and ``load_policy`` reads.
 
-:func:`lock` makes one process at a time the run's writer (``fcntl.flock`` on ``lock``: the kernel releases
-it when the holder dies, so a killed run's lock is stale, not stuck). Runs written before run.json and
-checksums existed (legacy pointers ``{"checkpoint": <folder>}``) still load; resuming one adds them.
+:func:`lock` makes one process at a time the run's writer; it lives in :mod:`lmag_core.training.lock` and
+is re-exported here, with :func:`is_locked`, so that the run folder has one module.
 
 Training (:mod:`lmag_core.training.loop`), the ``lmag`` command, :func:`lmag_core.policies.catalog.load_policy` and the
 lab's training monitor all go through this module.
@@ -32,36 +31,32 @@ lab's training monitor all go through this module.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
 import secrets
-import shlex
 import shutil
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from lmag_core.config import AGENT_FILE
-from lmag_core.errors import ConfigError, LmagError, NoCheckpointError, RunFileError, damaged
+from lmag_core.errors import ConfigError, NoCheckpointError, RunFileError, damaged
+from lmag_core.training.lock import LOCK_FILE as LOCK_FILE
+from lmag_core.training.lock import STALE_LOCK_WAIT_S as STALE_LOCK_WAIT_S
+from lmag_core.training.lock import RunLockedError as RunLockedError
+from lmag_core.training.lock import is_locked as is_locked
+from lmag_core.training.lock import lock as lock
 
 CONFIG_FILE = "config.json"
 RUN_FILE = "run.json"
-LOCK_FILE = "lock"
 EPISODE_LOG = "episodes.jsonl"
 EVAL_LOG = "evaluations.jsonl"
 CHECKPOINTS = "checkpoints"
 POINTERS = {"latest": "latest.json", "best": "best.json"}
 AGENT_DIR = "agent"  # inside a checkpoint folder
 TMP_PREFIX = ".tmp-"
-STALE_LOCK_WAIT_S = 5.0  # how long a lock whose recorded holder has died may stay held (by its child processes)
-
-
-class RunLockedError(LmagError):
-    """The run folder is held by another process (a training session)."""
 
 
 class RunWarning(UserWarning):
@@ -117,11 +112,9 @@ def holds_run(path: str | Path) -> bool:
 
 
 # -- identity --------------------------------------------------------------------------------------------
-def run_id(run_dir: str | Path) -> str | None:
-    """The run's id from ``run.json``; None for a run made before run.json existed."""
+def run_id(run_dir: str | Path) -> str:
+    """The run's id from ``run.json`` (written when the run started); RunFileError naming it if missing or bad."""
     path = Path(run_dir) / RUN_FILE
-    if not path.exists():
-        return None
     data = _read_json(path, "the run's checkpoints cannot be checked without it: restore it from a copy")
     if not isinstance(data, dict) or not isinstance(data.get("run_id"), str):
         raise RunFileError(path, "has no run_id", "restore it from a copy")
@@ -142,32 +135,6 @@ def start_run(run_dir: str | Path) -> str:
 def _write_run_file(run_dir: Path, new_id: str, event: str) -> str:
     write_atomic(run_dir / RUN_FILE, json.dumps({"run_id": new_id, event: time.strftime("%Y-%m-%dT%H:%M:%S")}) + "\n")
     return new_id
-
-
-def adopt(run_dir: str | Path) -> str:
-    """A run made before run.json: give it an id and checksum its pointers as they are (when resumed).
-
-    run.json is written last, so an interrupted adoption is simply done again. A pointer that cannot be read
-    is left as it is (and then refused as not this run's).
-    """
-    run_dir = Path(run_dir)
-    existing = run_id(run_dir)
-    if existing is not None:
-        return existing
-    new_id = secrets.token_hex(8)
-    adopted = {}
-    for which, name in POINTERS.items():
-        if (run_dir / name).is_file():
-            try:
-                entries = checkpoint_entries(run_dir, which, check_id=False)
-                for entry in entries:
-                    entry["files"] = checksums(_folder(run_dir, entry, run_dir / name))
-            except RunFileError:
-                continue
-            adopted[which] = entries
-    for which, entries in adopted.items():
-        _write_pointer(run_dir, which, new_id, entries[0], entries[1] if len(entries) > 1 else None)
-    return _write_run_file(run_dir, new_id, "adopted")
 
 
 # -- logs ------------------------------------------------------------------------------------------------
@@ -210,119 +177,6 @@ def cut_logs(run_dir: str | Path, episodes_done: int) -> None:
             write_atomic(path, text)
 
 
-# -- the lock --------------------------------------------------------------------------------------------
-_HELD: set[int] = set()  # lock descriptors this process holds; a forked child closes its copies
-
-
-def _close_held_in_child() -> None:
-    for fd in _HELD:
-        try:
-            os.close(fd)
-        except OSError:
-            pass
-    _HELD.clear()
-
-
-os.register_at_fork(after_in_child=_close_held_in_child)  # environment workers must not keep a run locked
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _holder(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else {}
-
-
-@contextmanager
-def lock(run_dir: str | Path) -> Iterator[Path]:
-    """Hold the run folder for this process (training holds it for the whole session).
-
-    Another process holding it raises :class:`RunLockedError`, naming that process. The lock is an ``flock``
-    on ``<run>/lock``, which also records the holder's pid and command; the kernel drops it when the holder
-    dies, so the lock of a killed process is taken over (after a short wait for its child processes).
-    """
-    run_dir = Path(run_dir)
-    path = run_dir / LOCK_FILE
-    deadline = time.monotonic() + STALE_LOCK_WAIT_S
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            holder = _holder(path)
-            pid = holder.get("pid")
-            if pid is not None and not _alive(pid) and time.monotonic() < deadline:
-                time.sleep(0.1)  # its holder has died; the workers it forked are exiting
-                continue
-            raise RunLockedError(_locked_message(run_dir, holder)) from None
-        try:
-            same = os.fstat(fd).st_ino == os.stat(path).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        os.close(fd)  # the holder removed the file between our open and our flock: take the new one
-    _HELD.add(fd)
-    try:
-        os.ftruncate(fd, 0)
-        program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
-        program = "lmag" if sys.argv and sys.argv[0].endswith(os.path.join("lmag_core", "cli.py")) else program
-        command = shlex.join([program, *sys.argv[1:]])
-        os.write(fd, (json.dumps({"pid": os.getpid(), "command": command,
-                                  "since": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n").encode())
-        yield path
-    finally:
-        _HELD.discard(fd)
-        try:
-            os.unlink(path)  # while still holding it: a waiting process then finds the file gone and retries
-        except FileNotFoundError:
-            pass
-        os.close(fd)
-
-
-def is_locked(run_dir: str | Path) -> bool:
-    """Whether a process holds the run folder's lock now (it is training), asked without taking it over.
-
-    A holder always has the lock file (it unlinks it before letting go), so no file means free; otherwise a
-    shared flock is tried for an instant. The flock, unlike the recorded pid, also answers for a holder on
-    another machine of a cluster sharing the folder.
-    """
-    try:
-        fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY | os.O_CLOEXEC)
-    except FileNotFoundError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)  # also lets go of the shared lock when it was taken
-    return False
-
-
-def _locked_message(run_dir: Path, holder: dict) -> str:
-    pid = holder.get("pid")
-    if pid is None:
-        return f"{run_dir} is in use by another process (its lock file {run_dir / LOCK_FILE} is held)"
-    who = f"process {pid} ({holder.get('command', '?')}, since {holder.get('since', '?')})"
-    if not _alive(pid):
-        return (f"{run_dir} is still locked by the child processes of {who}, which has ended; "
-                "try again when they have exited")
-    return f"{run_dir} is in use by {who}; wait for it to finish or stop it (kill {pid}), then try again"
-
-
 # -- checkpoints -----------------------------------------------------------------------------------------
 def checksums(folder: str | Path) -> dict[str, str]:
     """The sha256 of every file below ``folder``, by path relative to it (``agent/model.safetensors``)."""
@@ -355,7 +209,9 @@ def _check_entry(entry: object, path: Path, run_dir: Path) -> dict:
         raise RunFileError(path, f"names {name!r}, which is not a checkpoint folder of this run",
                            _pointer_todo(run_dir))
     files = entry.get("files")
-    if files is not None and not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+    if files is None:
+        raise RunFileError(path, "has no checksums: it was not written by this run's training", _pointer_todo(run_dir))
+    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
         raise RunFileError(path, "has a malformed \"files\" table", _pointer_todo(run_dir))
     return entry
 
@@ -363,7 +219,7 @@ def _check_entry(entry: object, path: Path, run_dir: Path) -> dict:
 def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict | None:
     """The pointer ``which`` ('latest' or 'best') as a dict, checked; None when the run has none.
 
-    ``check_id``: the pointer must carry this run's id and checksums (unless the run predates run.json).
+    ``check_id``: the pointer must carry this run's id.
     """
     run_dir = Path(run_dir)
     if not isinstance(which, str) or which not in POINTERS:
@@ -375,14 +231,11 @@ def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict
     if data.get("previous") is not None:
         _check_entry(data["previous"], path, run_dir)
     expected = run_id(run_dir) if check_id else None
-    if expected is not None and data.get("run_id") != expected:
+    if check_id and data.get("run_id") != expected:
         found = data.get("run_id")
         problem = (f"belongs to another run (run_id {found}, this run is {expected})" if found
                    else "has no run_id: it was not written by this run's training")
         raise RunFileError(path, problem, _pointer_todo(run_dir))
-    if expected is not None and data.get("files") is None:
-        raise RunFileError(path, "has no checksums: it was not written by this run's training",
-                           _pointer_todo(run_dir))
     return data
 
 
@@ -438,16 +291,14 @@ def verify_checkpoint(run_dir: str | Path, which: str = "latest", entry: dict | 
     """The checkpoint folder of ``which`` (or of one of its ``entry``s), its files checked against the pointer.
 
     ``under`` limits the check to a subfolder (``agent``: what evaluation loads). A missing or changed file
-    raises :class:`RunFileError` naming it. A legacy pointer (no checksums) is returned unchecked.
+    raises :class:`RunFileError` naming it.
     """
     run_dir = Path(run_dir)
     name, entries = _resolve(run_dir, which) if entry is None else (which, [entry])
     pointer = run_dir / POINTERS[name]
     entry = entries[0]
     folder = _folder(run_dir, entry, pointer)
-    expected = entry.get("files")
-    if expected is None:
-        return folder
+    expected = _check_entry(entry, pointer, run_dir)["files"]
     prefix = f"{under.strip('/')}/" if under else ""
     expected = {k: v for k, v in expected.items() if k.startswith(prefix)}
     actual = checksums(folder / under) if under else checksums(folder)
@@ -474,8 +325,8 @@ def agent_folder(run_dir: str | Path, which: str = "best") -> Path:
     return verify_checkpoint(run_dir, which, under=AGENT_DIR) / AGENT_DIR
 
 
-def _write_pointer(run_dir: Path, which: str, rid: str | None, entry: dict, previous: dict | None) -> None:
-    data = {"checkpoint": entry["checkpoint"], **({"run_id": rid} if rid else {}),
+def _write_pointer(run_dir: Path, which: str, rid: str, entry: dict, previous: dict | None) -> None:
+    data = {"checkpoint": entry["checkpoint"], "run_id": rid,
             **{k: v for k, v in entry.items() if k not in ("checkpoint", "previous", "run_id")}}
     if previous:
         data["previous"] = {k: v for k, v in previous.items() if k not in ("previous", "run_id")}

@@ -1,7 +1,7 @@
 """A training session's parts: its vector environments, its learner, and the run folder opened for it.
 
 ``open_run`` makes a new run folder for a config, or opens one to resume (its latest checkpoint restored), and
-holds the folder's lock (:func:`lmag_core.training.runs.lock`) while training runs. The config, the site and the agent
+holds the folder's lock (:func:`lmag_core.training.lock.lock`) while training runs. The config, the site and the agent
 are built before anything is written, so a bad setting leaves nothing behind (docs/faults.md).
 
 Vector environments: ``n_envs > 1`` runs ``gymnasium.vector.AsyncVectorEnv`` (one subprocess per env, so
@@ -139,7 +139,6 @@ def open_run(config: DQNConfig | None, out: str | Path | None, resume: str | Pat
                                       f"episodes={config.episodes}: ask for {state.episodes_done} or more")
                 best_warning = _check_best(run_dir, state)
                 # all checked: now write
-                runs.adopt(run_dir)
                 for text in (warning, best_warning):
                     if text:
                         warnings.warn(runs.RunWarning(text), stacklevel=2)
