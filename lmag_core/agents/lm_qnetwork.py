@@ -17,8 +17,9 @@ With ``cls`` pooling the last layer computes only the [CLS] position (``run_laye
 Q-values for about a fifth of that layer's work.
 
 The encoder's dropout is off (a deterministic Q); in ``top-k`` and ``frozen`` mode the frozen part also runs
-in eval mode, so cached and uncached forwards agree; ``features``/``q_from_features`` expose the cached path, e.g. for a replay buffer that stores
-features instead of token ids.
+in eval mode, so cached and uncached forwards agree. ``features``/``q_from_features`` expose the cached path,
+e.g. for a replay buffer that stores features instead of token ids. The cache is
+:class:`~lmag_core.agents.feature_cache.FeatureCache`.
 
 DQN's online and target networks are ``net = LMQNetwork(config)`` and ``target = net.make_target()``. They
 never share a trainable parameter. In ``top-k``/``frozen`` mode they *do* share the frozen part (embeddings,
@@ -27,10 +28,11 @@ the TD target; the target's trainable layers and head are separate copies, chang
 ``target.load_state_dict(net.state_dict())``.
 
 A checkpoint (``save_pretrained``) is a folder with ``config.json`` (this module's config, version-stamped;
-loading rejects unknown keys), ``backbone/config.json`` (the encoder's Hugging Face config, so loading needs
-no original weights) and ``model.safetensors`` (all weights). A *compact* checkpoint (what a shipped policy
-carries, ``lmag_core.policies.shipped``) holds only ``config.json`` and the trained tensors in float16: its frozen part
-is the encoder ``config.encoder`` names, loaded from the user's own copy.
+loading rejects unknown keys but drops ``RETIRED`` ones at their defaults), ``backbone/config.json`` (the
+encoder's Hugging Face config, so loading needs no original weights) and ``model.safetensors`` (all
+weights). A *compact* checkpoint (what a shipped policy carries, ``lmag_core.policies.shipped``) holds only
+``config.json`` and the trained tensors in float16: its frozen part is the encoder ``config.encoder`` names,
+loaded from the user's own copy.
 """
 
 from __future__ import annotations
