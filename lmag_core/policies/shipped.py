@@ -36,7 +36,7 @@ from lmag_core.training import runs
 REGISTRY = Path(__file__).resolve().parent  # manifest.json and <site>/<reward>/<agent>/ beside this module
 MANIFEST_FILE = "manifest.json"
 MANIFEST_VERSION = 1
-SIZE_BUDGET_BYTES = 20_000_000  # all of lmag_core/policies, manifest included: a pip install stays small
+SIZE_BUDGET_BYTES = 20_000_000  # the shipped folders and the manifest: a pip install stays small
 SEGMENT = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")  # one part of a name: no '..', no hidden folders
 RESTORE = "restore lmag_core/policies (git checkout -- lmag_core/policies) or reinstall lmag"
 
@@ -119,12 +119,16 @@ def file_records(folder: Path) -> dict[str, dict]:
 
 
 def total_bytes(registry: Path = REGISTRY) -> int:
-    """Bytes of every file of the registry (the size budget's measure); hidden work folders are not counted."""
+    """Bytes of the registry's files, the size budget's measure: the manifest and every file below a site's
+    folder. Hidden work folders are not counted, nor what shares the package folder (modules, schedules)."""
+    from lmag_core.env.sites import available_sites
+
     registry = Path(registry)
-    if not registry.is_dir():
-        return 0
-    return sum(p.stat().st_size for p in registry.rglob("*")
-               if p.is_file() and not any(part.startswith(".") for part in p.relative_to(registry).parts))
+    manifest = registry / MANIFEST_FILE
+    folders = [registry / site for site in available_sites() if (registry / site).is_dir()]
+    return (manifest.stat().st_size if manifest.is_file() else 0) + sum(
+        p.stat().st_size for folder in folders for p in folder.rglob("*")
+        if p.is_file() and not any(part.startswith(".") for part in p.relative_to(registry).parts))
 
 
 def verify(name: str, registry: Path = REGISTRY) -> Path:

@@ -13,17 +13,16 @@ A training run is a folder::
 
 A pointer is ``{"checkpoint": <folder>, "run_id": ..., "episodes_done": n, "files": {<path>: <sha256>}}``:
 the folder's name (only a folder directly inside this run's ``checkpoints/``) and the checksum of every
-file in it; a pointer without them was not written by this run's training and is refused. ``latest.json`` also keeps the checkpoint before it as ``"previous"``, so that a resume whose
+file in it. ``latest.json`` also keeps the checkpoint before it as ``"previous"``, so that a resume whose
 latest checkpoint is damaged falls back to it. :func:`verify_checkpoint` checks a pointer against its
-folder; a pointer with another run's id, a path out of ``checkpoints/`` or a file whose checksum differs is
-refused with a :class:`RunFileError` that names the file and what to do.
+folder; a pointer without this run's id or checksums, a path out of ``checkpoints/`` or a file whose
+checksum differs is refused with a :class:`RunFileError` that names the file and what to do.
 
 A checkpoint folder is written under a temporary name and renamed; a pointer is written to a temporary file
 and ``os.replace``d, so a kill at any moment leaves the previous checkpoint usable. An *agent folder* is the
 ``agent/`` part alone (``agent.json`` plus weights): what ``save`` writes and ``load_policy`` reads.
 
-:func:`lock` makes one process at a time the run's writer; it lives in :mod:`lmag_core.training.lock` and
-is re-exported here, with :func:`is_locked`, so that the run folder has one module.
+:func:`lock` and :func:`is_locked` (one writer at a time) are :mod:`lmag_core.training.lock`'s, re-exported.
 
 Training (:mod:`lmag_core.training.loop`), the ``lmag`` command, :func:`lmag_core.policies.catalog.load_policy` and the
 lab's training monitor all go through this module.
@@ -209,11 +208,16 @@ def _check_entry(entry: object, path: Path, run_dir: Path) -> dict:
         raise RunFileError(path, f"names {name!r}, which is not a checkpoint folder of this run",
                            _pointer_todo(run_dir))
     files = entry.get("files")
-    if files is None:
-        raise RunFileError(path, "has no checksums: it was not written by this run's training", _pointer_todo(run_dir))
-    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+    if files is not None and not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
         raise RunFileError(path, "has a malformed \"files\" table", _pointer_todo(run_dir))
     return entry
+
+
+def _checksums(entry: dict, path: Path, run_dir: Path) -> dict[str, str]:
+    """The checksums an entry records; every pointer training writes has them."""
+    if entry.get("files") is None:
+        raise RunFileError(path, "has no checksums: it was not written by this run's training", _pointer_todo(run_dir))
+    return entry["files"]
 
 
 def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict | None:
@@ -230,12 +234,13 @@ def read_pointer(run_dir: str | Path, which: str, check_id: bool = True) -> dict
     data = _check_entry(_read_json(path, _pointer_todo(run_dir)), path, run_dir)
     if data.get("previous") is not None:
         _check_entry(data["previous"], path, run_dir)
-    expected = run_id(run_dir) if check_id else None
-    if check_id and data.get("run_id") != expected:
+    if check_id and data.get("run_id") != (expected := run_id(run_dir)):
         found = data.get("run_id")
         problem = (f"belongs to another run (run_id {found}, this run is {expected})" if found
                    else "has no run_id: it was not written by this run's training")
         raise RunFileError(path, problem, _pointer_todo(run_dir))
+    for entry in filter(None, (data, data.get("previous"))):
+        _checksums(entry, path, run_dir)
     return data
 
 
@@ -298,7 +303,7 @@ def verify_checkpoint(run_dir: str | Path, which: str = "latest", entry: dict | 
     pointer = run_dir / POINTERS[name]
     entry = entries[0]
     folder = _folder(run_dir, entry, pointer)
-    expected = _check_entry(entry, pointer, run_dir)["files"]
+    expected = _checksums(entry, pointer, run_dir)
     prefix = f"{under.strip('/')}/" if under else ""
     expected = {k: v for k, v in expected.items() if k.startswith(prefix)}
     actual = checksums(folder / under) if under else checksums(folder)
