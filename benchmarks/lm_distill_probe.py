@@ -81,7 +81,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("teacher", help="a trained MLP run folder (best checkpoint: the teacher; latest: its states)")
     p.add_argument("--states", type=int, default=12000, help="distinct states sampled (default 12000)")
-    p.add_argument("--poolings", nargs="+", default=["cls", "project", "flatten"])
+    p.add_argument("--poolings", nargs="+", default=["cls", "flatten"])
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--site", default="florida-1982")
     args = p.parse_args()
