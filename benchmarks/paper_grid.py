@@ -24,7 +24,7 @@ from lmag_core.env.sites import get_site
 from lmag_core.grid.runner import write_table
 from lmag_core.grid.spec import load_grid
 from lmag_core.report import short_commit, to_markdown
-from lmag_core.results import experiment_table, policy_tables
+from lmag_core.results import CLAIMS_TABLE, SEED_TABLE, experiment_table, policy_tables
 from lmag_core.results.intervals import iqm, probability_of_improvement, seed_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     partial = every[every["seeds"].str.split().str.len() < args.min_seeds].reset_index(drop=True)
     claim_rows = claims(cells, sites)
     out = RESULTS / "tables"
-    table.to_csv(out / "tables_2_3_seeds.csv", index=False)
-    claim_rows.to_csv(out / "claims.csv", index=False)
+    table.to_csv(out / SEED_TABLE, index=False)
+    claim_rows.to_csv(out / CLAIMS_TABLE, index=False)
     (out / "tables_2_3_seeds.md").write_text(markdown(table, partial, claim_rows, cells, args.min_seeds))
     print(to_markdown(table[["site", "reward", "agent", "seeds", "iqm", "ci_low", "ci_high", "baseline_return",
                              "best_schedule_return"]], index=False) if len(table) else "no cell with its seeds done")

@@ -6,6 +6,7 @@
 
 from lmag_core.results.measured import (
     BASELINE_EXPERIMENTS,
+    CLAIMS_TABLE,
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
     CURVE_TOTALS,
@@ -19,6 +20,7 @@ from lmag_core.results.measured import (
     PAPER_TABLE,
     REFERENCE_COLUMNS,
     RESULTS_ENV,
+    SEED_TABLE,
     TABLE_COLUMNS,
     TABLE_SOURCE,
     experiment_table,
@@ -29,6 +31,7 @@ from lmag_core.results.measured import (
     results_folder,
     run_curve,
     run_curves,
+    seed_tables,
 )
 from lmag_core.results.paper import (
     ABLATION_COLUMNS,
@@ -50,9 +53,11 @@ from lmag_core.results.paper import (
 __all__ = [
     "PAPER",
     "RESULTS_ENV",
+    "CLAIMS_TABLE",
     "CURVE_COLUMNS",
     "CURVE_TOTALS",
     "REFERENCE_COLUMNS",
+    "SEED_TABLE",
     "GENERALISATION_METRICS",
     "PAPER_COLUMNS",
     "COMPARISON_COLUMNS",
@@ -70,6 +75,7 @@ __all__ = [
     "run_curve",
     "results_folder",
     "run_curves",
+    "seed_tables",
     "paper_tables",
     "experiment_table",
     "beside_paper",

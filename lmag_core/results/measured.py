@@ -146,3 +146,17 @@ def experiment_table(grid: str = "paper_tables", results: str | Path | None = No
     """``results/experiments/<grid>.csv`` (``lmag experiment table <grid>``: one row per cell), or None if not written."""
     path = results_folder(results) / "experiments" / f"{grid}.csv"
     return pd.read_csv(path) if path.is_file() else None
+
+
+SEED_TABLE, CLAIMS_TABLE = "tables_2_3_seeds.csv", "claims.csv"  # in tables/: benchmarks/paper_grid.py writes them
+
+
+def seed_tables(results: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+    """(Tables 2-3 over seeds, the paper's claims) as ``benchmarks/paper_grid.py`` wrote them in ``results``'s
+    ``tables/`` (:mod:`lmag_core.results.intervals`: one row per site, reward and agent; a claim's probability of
+    improvement); None if not written."""
+    folder = results_folder(results) / "tables"
+    if not (folder / SEED_TABLE).is_file():
+        return None
+    return pd.read_csv(folder / SEED_TABLE, dtype={"seeds": str, "returns": str, "seasons": str}), \
+        pd.read_csv(folder / CLAIMS_TABLE, dtype={"seeds_x": str, "seeds_y": str})
