@@ -5,7 +5,7 @@ widget's current weights in a background thread (the kernel stays usable), with 
 budget, evaluations, best return so far) and *Cancel* (the best found so far is kept). The schedule found is
 drawn as a timeline (N doses and irrigation amounts by day after planting) and joins the comparison table as a
 row beside the baselines and trained policies (its whole season scored like theirs, by
-``lmag_core.season.score_policies``). A repeated question is answered from lmag_core's cache at once.
+``lmag_core.evaluation.score_policies``). A repeated question is answered from lmag_core's cache at once.
 
 ``on_run()`` starts, ``on_cancel()`` cancels and ``wait()`` blocks until the answer, so a cell or a test does
 what a click does.
@@ -27,9 +27,9 @@ from plotly.subplots import make_subplots
 from lmag_core import LmagError
 from lmag_core.env.rewards import as_weights
 from lmag_core.errors import ConfigError
+from lmag_core.evaluation import score_policies
 from lmag_core.policies.best_schedule import LiveResult, cache_key, find_best_schedule
 from lmag_core.policies.schedule import Schedule, SchedulePolicy
-from lmag_core.season import score_policies
 
 from .reward_weights import RewardWeightsWidget
 

@@ -1,6 +1,6 @@
 """PolicyComparison: the paper's table (N, irrigation, yield, RF1–RF5) for chosen policies, with a bar chart.
 
-Scores come from ``lmag_core.season.score_policies`` (whole greedy seasons run by ``lmag_core.evaluation``,
+Scores come from ``lmag_core.evaluation.score_policies`` (whole greedy seasons run by ``lmag_core.evaluation``,
 mean over the episodes); the columns and their headers are ``lmag_core.env.play.METRICS`` and
 ``METRIC_LABELS``. ``on_run()`` computes; ``table`` holds the result.
 """
@@ -19,7 +19,7 @@ from lmag_core.arguments import choice, integer, shown
 from lmag_core.env.play import LOWER_IS_BETTER, METRIC_LABELS, METRICS
 from lmag_core.env.rewards import PRESETS
 from lmag_core.errors import ConfigError
-from lmag_core.season import score_policies
+from lmag_core.evaluation import score_policies
 
 from . import plots
 

@@ -9,12 +9,17 @@ measurement-noise setting of :data:`TABLE6_NOISE` (the noise model: :mod:`lmag_c
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from contextlib import nullcontext
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from lmag_core.env.play import EvaluationResult, play
+from lmag_core.env.play import EvaluationResult, play, table_cells
+from lmag_core.env.rewards import PRESETS
 from lmag_core.policies.catalog import load_policy
 
 # The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.
@@ -45,9 +50,52 @@ def evaluate(policy, site: str = "florida-1982", weather: str | None = None, epi
                 max_episode_steps, name, years)
 
 
-def compare(results: list[EvaluationResult]) -> pd.DataFrame:
-    """Several policies' table rows stacked: the paper's Tables 2/3."""
-    return pd.concat([r.table_row() for r in results])
+def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "florida", weather: str | None = None,
+                   episodes: int = 1, seed: int = 0, reward: Any = None, mode: str = "all",
+                   max_episode_steps: int | None = None, spread: bool = False) -> pd.DataFrame:
+    """The one table of policies, as numbers: a row per policy, the mean over ``episodes`` seasons (seeds
+    ``seed``, ``seed + 1``, ...) of N kg/ha, irrigation mm, yield kg/ha, leaching kg N/ha and the return under
+    every preset (:data:`lmag_core.env.play.METRICS`), plus ``return`` under ``reward`` when given; ``spread``:
+    each metric's ``<metric>_std`` too.
+
+    ``policies`` maps a row label to anything :func:`~lmag_core.policies.catalog.load_policy` accepts: a baseline
+    name, a shipped policy's name (``florida-1982/RF1/mlp``), an agent, a run or agent folder (a list of names
+    works too, each its own label). Agents act on one torch thread, as the shipped rows were measured.
+    """
+    if not isinstance(policies, Mapping):
+        policies = {str(name): name for name in policies}
+    rows = []
+    for label, spec in policies.items():
+        policy = load_policy(spec)
+        agents = sys.modules.get("lmag_core.agents.policy")  # loaded whenever an agent exists
+        acting = agents.one_torch_thread() if agents and isinstance(policy, agents.Agent) else nullcontext()
+        with acting:
+            result = play(policy, site, weather, episodes, seed, reward, mode, max_episode_steps=max_episode_steps,
+                          name=str(label))
+        row = {"policy": label, **result.summary.loc["mean"].to_dict()}
+        if spread:
+            row |= {f"{k}_std": v for k, v in result.summary.loc["std"].to_dict().items()}
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def compare(scores: pd.DataFrame) -> pd.DataFrame:
+    """A :func:`score_policies` table (``spread=True``) as the paper prints Tables 2/3: 'mean ± std' per metric,
+    one row per policy."""
+    metrics = [c for c in scores.columns if c != "policy" and not c.endswith("_std")]
+    return pd.DataFrame([table_cells({m: row[m] for m in metrics}, {m: row.get(f"{m}_std", math.nan) for m in metrics})
+                         for _, row in scores.iterrows()], index=list(scores["policy"]))
+
+
+def rewards_beaten(table: pd.DataFrame, baseline: str, columns: Sequence[str] = tuple(PRESETS)) -> dict[str, list[str]]:
+    """For every policy of a :func:`score_policies` table but ``baseline``: the reward columns under which its
+    return is higher than ``baseline``'s (a row of the same table)."""
+    scores = table.set_index("policy")[list(columns)]
+    if baseline not in scores.index:
+        raise KeyError(f"{baseline!r} is not a row of the table (policies: {', '.join(map(str, scores.index))})")
+    reference = scores.loc[baseline]
+    return {str(policy): [c for c in columns if row[c] > reference[c]]
+            for policy, row in scores.iterrows() if policy != baseline}
 
 
 def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats: int = 3, site: str = "florida-1982",

@@ -11,11 +11,8 @@ The policy is anything :func:`lmag_core.policies.catalog.load_policy` accepts: a
 (nothing unless overridden), a training run or agent folder, or a policy object.
 
 :func:`management_days` lists the days a season's policy fertilised or irrigated, with the Q-value margins
-behind each choice. :func:`score_policies` tabulates N, irrigation, yield and the return under every preset
-(the paper's table, as numbers, through ``lmag_core.evaluation``) and :func:`rewards_beaten` reads it against
-a baseline; :func:`shipped_policies` names the trained policies that come with lmag for a site or a reward,
-:func:`trained_reward_scale` the units of an agent's Q-values; :func:`untrained_agent` makes a fresh agent to
-look at.
+behind each choice; :func:`trained_reward_scale` gives the units of an agent's Q-values; :func:`untrained_agent`
+makes a fresh agent to look at. Tables of whole seasons are :func:`lmag_core.evaluation.score_policies`.
 
 Nothing here imports Jupyter or plotting libraries.
 """
@@ -24,7 +21,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +32,7 @@ from lmag_core.arguments import integer, number, shown
 from lmag_core.env.actions import MAX_AMOUNT, NOTHING
 from lmag_core.env.maize import DSSATMaizeEnv
 from lmag_core.env.policy import MANUAL, Decision
-from lmag_core.env.rewards import PRESETS, RewardWeights, as_weights
+from lmag_core.env.rewards import RewardWeights, as_weights
 from lmag_core.env.totals import SeasonTotals
 from lmag_core.errors import ConfigError, InvalidWeightsError, SeasonStateError
 from lmag_core.policies import shipped
@@ -279,50 +276,6 @@ def trained_reward_scale(spec: Any) -> float | None:
     return None
 
 
-def shipped_policies(site: str | None = None, reward: str | None = None) -> list[str]:
-    """The shipped policies' names (``<site>/<reward>/<agent>``, sorted) trained on ``site`` and/or ``reward``.
-
-    ``reward`` is a preset name, or custom weights spelled as in the names (``_`` for ``,``).
-    """
-    def keep(name: str) -> bool:
-        trained_site, trained_reward, _ = name.split("/")
-        return site in (None, trained_site) and reward in (None, trained_reward)
-
-    return [name for name in shipped.names() if keep(name)]
-
-
-def rewards_beaten(table: pd.DataFrame, baseline: str, columns: Sequence[str] = tuple(PRESETS)) -> dict[str, list[str]]:
-    """For every policy of a :func:`score_policies` table but ``baseline``: the reward columns under which its
-    return is higher than ``baseline``'s (a row of the same table)."""
-    scores = table.set_index("policy")[list(columns)]
-    if baseline not in scores.index:
-        raise KeyError(f"{baseline!r} is not a row of the table (policies: {', '.join(map(str, scores.index))})")
-    reference = scores.loc[baseline]
-    return {str(policy): [c for c in columns if row[c] > reference[c]]
-            for policy, row in scores.iterrows() if policy != baseline}
-
-
-def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "florida", weather: str | None = None,
-                   episodes: int = 1, seed: int = 0, reward: Any = None) -> pd.DataFrame:
-    """The paper's table as numbers: one row per policy, mean over ``episodes`` seasons (seeds seed, seed+1, ...).
-
-    ``policies`` maps a row label to anything :func:`~lmag_core.policies.catalog.load_policy` accepts: a baseline
-    name, a shipped policy's name (``florida-1982/RF1/mlp``), an agent, a run or agent folder (a list of
-    names works too, each its own label). Columns: ``policy`` and ``lmag_core.env.play.METRICS`` (N kg/ha, irrigation mm, yield
-    kg/ha, leaching kg N/ha, RF1–RF5 returns), plus ``return`` under ``reward`` when given (e.g. custom weights).
-    Seasons are run by ``lmag_core.evaluation.evaluate``.
-    """
-    from lmag_core.evaluation import evaluate
-
-    if not isinstance(policies, Mapping):
-        policies = {str(name): name for name in policies}
-    rows = []
-    for label, spec in policies.items():
-        result = evaluate(load_policy(spec), site=site, weather=weather, episodes=episodes, seed=seed, reward=reward, name=label)
-        rows.append({"policy": label, **result.summary.loc["mean"].to_dict()})
-    return pd.DataFrame(rows)
-
-
 def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "frozen", seed: int = 0):
     """A fresh (untrained) agent for ``site``: ``lm`` (MiniLM Q-network reading compact text) or ``mlp``.
 
@@ -338,5 +291,5 @@ def untrained_agent(kind: str = "lm", site: str = "florida", lm_mode: str = "fro
     return make_agent(DQNConfig.for_agent(kind, site=site, lm={"mode": lm_mode}, seed=seed), n_layers)
 
 
-__all__ = ["MANAGEMENT_COLUMNS", "MANUAL", "DayRecord", "Decision", "Season", "management_days", "rewards_beaten",
-           "score_policies", "shipped_policies", "trained_reward_scale", "untrained_agent"]
+__all__ = ["MANAGEMENT_COLUMNS", "MANUAL", "DayRecord", "Decision", "Season", "management_days",
+           "trained_reward_scale", "untrained_agent"]

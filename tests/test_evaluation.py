@@ -8,7 +8,7 @@ from conftest import needs_data
 from lmag_core import DSSATMaizeEnv, make_baseline
 from lmag_core.agents.policy import MLPAgent
 from lmag_core.env.play import METRICS, ObservationNoise
-from lmag_core.evaluation import TABLE6_NOISE, compare, evaluate, noise_study
+from lmag_core.evaluation import TABLE6_NOISE, compare, evaluate, noise_study, score_policies
 
 
 @needs_data
@@ -68,8 +68,12 @@ def test_generated_weather_varies_and_summarises():
     assert list(frame["seed"]) == [3, 4] and (frame["n_kg_ha"] == 0).all()
     assert result.summary.loc["mean", "yield_kg_ha"] == pytest.approx(frame["yield_kg_ha"].mean())
     assert result.summary.loc["std", "RF1"] == pytest.approx(frame["RF1"].std())
-    table = compare([result, evaluate(null, site="florida", episodes=1, seed=3, name="again")])
+    scores = pd.concat([score_policies({"null": null}, site="florida", episodes=2, seed=3, spread=True),
+                        score_policies({"again": "null"}, site="florida", episodes=1, seed=3, spread=True)])
+    assert scores.iloc[0]["RF1"] == result.summary.loc["mean", "RF1"]  # the same seasons, tabulated
+    table = compare(scores)
     assert list(table.index) == ["null", "again"] and table.loc["again", "RF1"].endswith("± 0.0")
+    assert table.loc["null", "RF1"] == result.table_row().loc["null", "RF1"]  # one format for both
 
 
 def test_observation_noise_perturbs_only_what_is_observed():

@@ -10,9 +10,11 @@ from conftest import needs_data
 from lab.plots import learning_curves_figure
 from lmag_core.agents.dqn import DQNConfig
 from lmag_core.env.rewards import PRESETS
+from lmag_core.evaluation import score_policies
 from lmag_core.grid.runner import write_table
 from lmag_core.grid.spec import load_grid
 from lmag_core.policies.schedule import shipped_schedules
+from lmag_core.policies.shipped import shipped_policies
 from lmag_core.results import (
     COMPARISON_COLUMNS,
     CURVE_COLUMNS,
@@ -44,7 +46,6 @@ from lmag_core.results import (
     table_summary,
     write_policy_table,
 )
-from lmag_core.season import score_policies, shipped_policies
 from lmag_core.training.loop import train
 
 

@@ -7,16 +7,10 @@ import pytest
 from conftest import needs_data
 
 from lmag_core.env.actions import NOTHING, decode
+from lmag_core.evaluation import rewards_beaten, score_policies
 from lmag_core.policies import shipped
-from lmag_core.season import (
-    MANAGEMENT_COLUMNS,
-    Season,
-    management_days,
-    rewards_beaten,
-    score_policies,
-    shipped_policies,
-    trained_reward_scale,
-)
+from lmag_core.policies.shipped import shipped_policies
+from lmag_core.season import MANAGEMENT_COLUMNS, Season, management_days, trained_reward_scale
 
 MLP = "florida-1982/RF1/mlp"  # the shipped MLP: a trained agent that is quick on a CPU
 

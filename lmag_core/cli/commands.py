@@ -196,8 +196,8 @@ def _noise_header(args, name: str) -> str:
 
 
 def _baseline(args) -> int:
-    from lmag_core.env.baselines import available_baselines, make_baseline
-    from lmag_core.evaluation import compare, evaluate
+    from lmag_core.env.baselines import available_baselines
+    from lmag_core.evaluation import compare, score_policies
     from lmag_core.report import to_markdown
 
     _check_out(args.out)
@@ -205,10 +205,8 @@ def _baseline(args) -> int:
     _check_site(site, args.weather)
     if args.reward:
         _check_reward(args.reward)
-    results = [evaluate(make_baseline(name), site=site, weather=args.weather, episodes=args.episodes, seed=args.seed,
-                        reward=args.reward, max_episode_steps=args.max_episode_steps, name=name)
-               for name in available_baselines()]
-    table = compare(results)
+    table = compare(score_policies(available_baselines(), site, args.weather, args.episodes, args.seed, args.reward,
+                                   max_episode_steps=args.max_episode_steps, spread=True))
     _write(table, args, to_markdown(table))
     return 0
 

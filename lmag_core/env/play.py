@@ -97,11 +97,7 @@ class EvaluationResult:
 
     def table_row(self) -> pd.DataFrame:
         """One row of the paper's Tables 2/3: 'mean ± std' per metric."""
-        cells = {}
-        for col in self.summary.columns:
-            mean, std = self.summary.loc["mean", col], self.summary.loc["std", col]
-            cells[METRIC_LABELS.get(col, col)] = f"{mean:.1f} ± {std:.1f}" if np.isfinite(std) else f"{mean:.1f}"
-        return pd.DataFrame([cells], index=[self.policy])
+        return pd.DataFrame([table_cells(self.summary.loc["mean"], self.summary.loc["std"])], index=[self.policy])
 
     def to_csv(self, path: str | Path) -> Path:
         """Per-season rows to ``path``; the summary beside it as ``<stem>_summary.csv``."""
@@ -113,6 +109,13 @@ class EvaluationResult:
     def to_markdown(self) -> str:
         return to_markdown(self.table_row())
 
+
+
+def table_cells(means: Mapping[str, float], stds: Mapping[str, float]) -> dict[str, str]:
+    """A row of the paper's Tables 2/3: 'mean ± std' per metric, headed by its label (the mean alone without a
+    finite std)."""
+    return {METRIC_LABELS.get(k, k): f"{m:.1f} ± {stds[k]:.1f}" if np.isfinite(stds[k]) else f"{m:.1f}"
+            for k, m in means.items()}
 
 
 def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: str = "all",

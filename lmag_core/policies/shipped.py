@@ -52,6 +52,18 @@ def names(registry: Path = REGISTRY) -> list[str]:
     return sorted(read_manifest(registry)["policies"])
 
 
+def shipped_policies(site: str | None = None, reward: str | None = None) -> list[str]:
+    """The shipped policies' names (``<site>/<reward>/<agent>``, sorted) trained on ``site`` and/or ``reward``.
+
+    ``reward`` is a preset name, or custom weights spelled as in the names (``_`` for ``,``).
+    """
+    def keep(name: str) -> bool:
+        trained_site, trained_reward, _ = name.split("/")
+        return site in (None, trained_site) and reward in (None, trained_reward)
+
+    return [name for name in names() if keep(name)]
+
+
 def resolve(spec: object, registry: Path = REGISTRY) -> str | None:
     """The shipped name ``spec`` refers to, or None when it is not one (a baseline, a folder, an object).
 

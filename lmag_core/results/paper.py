@@ -57,7 +57,7 @@ def beside_paper(site: str, ours: pd.DataFrame, experiment: pd.DataFrame | None 
     """The paper's rows of ``site`` and ours in one table (:data:`COMPARISON_COLUMNS`), ordered by reward trained.
 
     ``ours`` is a :func:`policy_tables` table (its ``trained_on`` and ``kind`` say the reward and agent), a
-    :func:`lmag_core.season.score_policies` table (its baseline and shipped names tell them) or both stacked,
+    :func:`lmag_core.evaluation.score_policies` table (its baseline and shipped names tell them) or both stacked,
     its rows labelled ``source`` unless it has a ``source`` column of its own; ``experiment`` an
     :func:`experiment_table` (its done cells of ``site``). Rows are grouped as the paper's tables are: the
     baselines first, then per preset RF1..RF5 the paper's MLP and LM rows, then ours (MLP before LM, as the
@@ -228,18 +228,13 @@ def evaluate_policy_table(site: str, seed: int = 0, only: Sequence[str] | None =
     Agents act on one torch thread, as their manifest rows were measured (``agents.policy.one_torch_thread``):
     an agent acts on one state a day, and more threads only contend with DSSAT's processes.
     """
-    from contextlib import nullcontext
-
-    from lmag_core.agents.policy import one_torch_thread
-    from lmag_core.evaluation import evaluate
+    from lmag_core.evaluation import score_policies
 
     rows = []
     for row in table_policies(site):
         if only is not None and row.name not in only:
             continue
-        with one_torch_thread() if row.kind in ("mlp", "lm") else nullcontext():
-            result = evaluate(row.name, site=site, seed=seed, mode=row.mode, name=row.name)
-        mean = result.summary.loc["mean"]
+        mean = score_policies([row.name], site=site, seed=seed, mode=row.mode).iloc[0]
         rows.append({"policy": row.name, "kind": row.kind, "trained_on": row.trained_on,
                      **{c: float(mean[c]) for c in TABLE_COLUMNS[3:]}})
     return pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
