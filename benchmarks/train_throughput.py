@@ -51,7 +51,10 @@ sys.path.insert(0, os.path.join(root, "benchmarks"))
 import lmag_core
 assert os.path.realpath(lmag_core.__file__).startswith(os.path.realpath(root)), lmag_core.__file__
 from learning_curves import benchmark_config
-from lmag_core.training.loop import train
+try:
+    from lmag_core.training.loop import train
+except ImportError:  # code from before lmag_core's sub-packages: training was one module
+    from lmag_core.training import train
 config = benchmark_config(agent, site, seed)
 config = config.replace(episodes=config.demo_seasons + seasons)
 def cpu():
