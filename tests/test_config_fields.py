@@ -1,15 +1,13 @@
 """Every config field earns its place: a recipe sets it, a product grid sets it, or it is a documented user
 knob; an option no longer offered loads from a stored config only at its old default.
 
-The product grids are the experiment files whose results the project reports (the paper's tables and
-ablations, and the test grid); the other files under ``experiments/`` are the research record, frozen with
-the values they ran.
+The product grids are the grids lmag ships (``lmag_core/grid/grids/``: the paper's tables and ablations, and
+the test grid); the research record's grids (``experiments/recipe_search/``) are frozen with the values they ran.
 """
 
 import dataclasses
 import json
 import tomllib
-from pathlib import Path
 
 import pytest
 
@@ -19,10 +17,10 @@ from lmag_core.agents.lm_qnetwork import LMQNetworkConfig
 from lmag_core.agents.policy import make_agent
 from lmag_core.agents.recipes import RECIPES
 from lmag_core.errors import ConfigError
+from lmag_core.grid.spec import SHIPPED_GRIDS
 from lmag_core.policies import shipped
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-PRODUCT_GRIDS = ("tiny", "paper_tables", "ablations", "ablations_mlp", "table2_mlp", "table3_mlp", "tables23_lm")
+PRODUCT_GRIDS = sorted(p.stem for p in SHIPPED_GRIDS.glob("*.toml"))
 GRID_ONLY_KEYS = {"minutes", "num_cpus"}  # a cell's budget and Ray CPUs: not config fields
 
 
@@ -41,7 +39,7 @@ def recipe_keys() -> set[str]:
 def grid_keys() -> set[str]:
     keys = set()
     for name in PRODUCT_GRIDS:
-        grid = tomllib.loads((EXPERIMENTS / f"{name}.toml").read_text())
+        grid = tomllib.loads((SHIPPED_GRIDS / f"{name}.toml").read_text())
         keys |= {"seed"} if "seeds" in grid else set()
         keys |= _keys(grid.get("training", {}))
         for axis, values in grid.get("axes", {}).items():

@@ -95,7 +95,8 @@ def lock(run_dir: str | Path) -> Iterator[Path]:
     try:
         os.ftruncate(fd, 0)
         program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
-        program = "lmag" if sys.argv and sys.argv[0].endswith(os.path.join("lmag_core", "cli.py")) else program
+        cli = (os.path.join("lmag_core", "cli", "__main__.py"), os.path.join("lmag_core", "cli", "__init__.py"))
+        program = "lmag" if sys.argv and sys.argv[0].endswith(cli) else program  # python -m lmag_core.cli
         command = shlex.join([program, *sys.argv[1:]])
         os.write(fd, (json.dumps({"pid": os.getpid(), "command": command,
                                   "since": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n").encode())
