@@ -196,6 +196,7 @@ def main() -> None:
     p.add_argument("--seasons", type=int, default=40, help="measured seasons after the demonstrations")
     p.add_argument("--rounds", type=int, default=1, help="base/new pairs per agent (the order alternates)")
     p.add_argument("--base", default=BASE, help="the commit to compare with")
+    p.add_argument("--out", type=Path, default=OUT, help=f"the CSV written (default {OUT.relative_to(ROOT)})")
     args = p.parse_args()
     import pandas as pd
 
@@ -210,8 +211,8 @@ def main() -> None:
                 print(f"{agent} {code}: {row['s_per_season']:.2f} s/season, ratio {row['ratio']:.2f} "
                       f"(load before {row['loadavg_before']:.2f})", flush=True)
     table = pd.DataFrame(rows)[list(COLUMNS)]
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(OUT, index=False, float_format="%.3f")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(args.out, index=False, float_format="%.3f")
     print(table.drop(columns=["cpu_model"]).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
     for agent, group in table.groupby("agent", sort=False):
         base = group[group["code"] == "base"]["s_per_season"].median()
@@ -219,7 +220,7 @@ def main() -> None:
         print(f"{agent}: s/season base {base:.2f} -> new {new:.2f} (new/base {new / base:.2f}); ratio wall/floor "
               f"base {group[group['code'] == 'base']['ratio'].median():.2f} -> new "
               f"{group[group['code'] == 'new']['ratio'].median():.2f}")
-    print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; {OUT.relative_to(ROOT)}")
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} cores; {args.out}")
 
 
 if __name__ == "__main__":
