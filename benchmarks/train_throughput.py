@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import subprocess
 import sys
@@ -40,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "throughput" / "train_throughput.csv"
 BASE = "91c4a10"  # main before the learner overlapped DSSAT (issue: training bound by DSSAT)
 TICK = os.sysconf("SC_CLK_TCK")
+EVALUATOR = re.compile(r"-m lmag_core(\.training)?\.evaluator\b")  # the greedy-evaluation process, either layout
 COLUMNS = ("agent", "code", "seasons", "wall_s", "learner_cpu_s", "env_cpu_s", "dssat_cpu_s", "floor_s", "ratio",
            "s_per_season", "evaluator_cpu_s", "unaccounted_cpu_s", "loadavg_before", "commit", "cpu_model")
 
@@ -120,7 +122,7 @@ class Sampler(threading.Thread):
                 if pid not in self.kind:
                     comm = table[pid][1]
                     self.kind[pid] = ("dssat" if comm.startswith("dscsm") else
-                                      "evaluator" if "lmag_core.training.evaluator" in cmdline(pid) else "env")
+                                      "evaluator" if EVALUATOR.search(cmdline(pid)) else "env")
                 self.series.setdefault(pid, []).append((now, table[pid][2]))
             self.stopped.wait(self.every_s)
 
