@@ -298,8 +298,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     """``lmag ship`` on the ``lmag`` command's subparsers."""
     s = sub.add_parser("ship", help="ship a trained run as a named policy (lmag_core/policies/registry)",
                        description="Copy a run's best agent, compact (float16; an LM agent without its encoder), "
-                                   "into lmag_core/policies/registry as <site>/<reward>/<agent>, with the greedy season "
-                                   "of the shipped copy as its results row (docs/shipped_policies.md).")
+                                   "into lmag_core/policies/registry as <site>/<reward>/<agent>, with the greedy "
+                                   "season of the shipped copy as its results row (docs/shipped_policies.md).")
     s.add_argument("source", metavar="RUN_DIR", help="a training run folder (or an agent folder)")
     s.add_argument("--name", required=True, help="site/reward/agent, e.g. florida-1982/RF1/mlp")
     s.add_argument("--checkpoint", default="best", choices=list(runs.POINTERS), help="which checkpoint of a run")
