@@ -3,6 +3,7 @@ held-out seeds' greedy returns with its 95 % stratified-bootstrap interval, besi
 best schedule under that reward; and the paper's claims (LM against MLP) as probabilities of improvement.
 
     lmag experiment run paper_tables                 # trains the cells: resumable; on a cluster add --address
+    lmag experiment run pretraining                  # the random-weight MiniLM cells the pretraining claim needs
     python benchmarks/paper_grid.py                  # writes results/tables/tables_2_3_seeds.csv, .md, claims.csv
 
 It first rewrites the grid's table (``results/experiments/paper_tables.csv``) from the run folders in
@@ -30,8 +31,10 @@ from lmag_core.results.intervals import iqm, probability_of_improvement, seed_ta
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 GRID = "paper_tables"
+CLAIM_GRIDS = ("paper_tables", "pretraining")  # the cells the claims read
 CLAIMS = (  # (claim, agent X, agent Y, reward): "X beats Y", over both sites as tasks
     ("LM beats MLP (RF1)", "lm", "mlp", "RF1"),
+    ("pretrained MiniLM beats the same MiniLM with random weights (RF1)", "lm", "lm-random", "RF1"),
 )
 CLAIM_SEEDS = 5
 CLAIM_COLUMNS = ("claim", "x", "y", "reward", "tasks", "seeds_x", "seeds_y", "iqm_x", "iqm_y", "p_improvement",
@@ -106,15 +109,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="the grid's run folders (default runs/experiments of this checkout)")
     parser.add_argument("--min-seeds", type=int, default=3, help="seeds done for a cell to enter the tables")
     args = parser.parse_args(argv)
+    for name in CLAIM_GRIDS:
+        write_table(load_grid(name), args.runs_dir, RESULTS / "experiments")
     grid = load_grid(GRID)
-    write_table(grid, args.runs_dir, RESULTS / "experiments")
     cells = experiment_table(GRID, results=RESULTS)
+    claim_cells = pd.concat([experiment_table(name, results=RESULTS) for name in CLAIM_GRIDS], ignore_index=True)
     sites = sorted({c.config.site for c in grid.cells})
     refs = references(sites, sorted({c.config.reward for c in grid.cells}))
     every = seed_table(cells, refs)
     table = every[every["seeds"].str.split().str.len() >= args.min_seeds].reset_index(drop=True)
     partial = every[every["seeds"].str.split().str.len() < args.min_seeds].reset_index(drop=True)
-    claim_rows = claims(cells, sites)
+    claim_rows = claims(claim_cells, sites)
     out = RESULTS / "tables"
     table.to_csv(out / SEED_TABLE, index=False)
     claim_rows.to_csv(out / CLAIMS_TABLE, index=False)
