@@ -20,7 +20,9 @@ import pandas as pd
 
 from lmag_core.env.play import EvaluationResult, play, table_cells
 from lmag_core.env.rewards import PRESETS
+from lmag_core.errors import ConfigError
 from lmag_core.policies.catalog import load_policy
+from lmag_core.variables import STATE_VARIABLES
 
 # The paper's Table 6 settings (Tao et al. 2022's noise levels), as data.
 TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
@@ -44,10 +46,10 @@ TABLE6_NOISE: dict[str, dict[str, dict[str, float]]] = {
 def evaluate(policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
              reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
              max_episode_steps: int | None = None, name: str | None = None,
-             years: list[int] | None = None) -> EvaluationResult:
+             years: list[int] | None = None, sensors: Mapping | None = None) -> EvaluationResult:
     """:func:`~lmag_core.env.play.play` for ``policy``: a Policy, or what ``load_policy`` accepts."""
     return play(load_policy(policy), site, weather, episodes, seed, reward, mode, noise, distribution,
-                max_episode_steps, name, years)
+                max_episode_steps, name, years, sensors)
 
 
 def score_policies(policies: Mapping[str, Any] | Iterable[str], site: str = "florida", weather: str | None = None,
@@ -117,6 +119,43 @@ def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats:
     table = pd.DataFrame(rows).set_index("setting")
     clean = table.loc["no noise", "mean"]
     table["decrease_pct"] = 100.0 * (clean - table["mean"]) / abs(clean) if clean else np.nan
+    return table
+
+
+def missing_sensors_study(policy, k_values: Sequence[int] = (1, 2, 4), draws: int = 5, fill: str = "absent",
+                          from_day: int = 0, site: str = "florida-1982", weather: str | None = None,
+                          episodes: int = 1, seed: int = 0, reward="RF1", max_episode_steps: int | None = None,
+                          variables: Sequence[str] = STATE_VARIABLES) -> pd.DataFrame:
+    """The policy's return under ``reward`` with ``k`` of the observed ``variables`` unavailable, for each ``k``
+    in ``k_values``: ``draws`` sets of ``k`` drawn without repeats (seeded by ``seed``), each played for
+    ``episodes`` seasons, no retraining (:class:`~lmag_core.env.play.MissingSensors`: ``fill``, ``from_day``).
+
+    One row per set: ``k``, ``missing`` (the names), ``return`` (mean over the seasons) and ``change_pct``
+    against all sensors read (``k`` 0, played first on the same seasons).
+    """
+    policy = load_policy(policy)
+    rng = np.random.default_rng([seed, 0x6D697373])
+    sets: list[tuple[str, ...]] = [()]
+    for k in k_values:
+        if not 0 < k <= len(variables):
+            raise ConfigError(f"k={k} missing sensors: choose 1..{len(variables)}")
+        drawn: set[tuple[str, ...]] = set()
+        for _ in range(draws):  # distinct sets while there are enough of them
+            for _ in range(100):
+                chosen = tuple(sorted(rng.choice(list(variables), size=k, replace=False).tolist()))
+                if chosen not in drawn:
+                    break
+            drawn.add(chosen)
+            sets.append(chosen)
+    rows = []
+    for missing in sets:
+        sensors = {"missing": list(missing), "fill": fill, "from_day": from_day} if missing else None
+        result = play(policy, site, weather, episodes, seed, reward, max_episode_steps=max_episode_steps,
+                      sensors=sensors, name=" ".join(missing) or "all read")
+        rows.append({"k": len(missing), "missing": " ".join(missing), "return": result.summary.loc["mean", "return"]})
+    table = pd.DataFrame(rows)
+    clean = table.loc[0, "return"]
+    table["change_pct"] = 100.0 * (table["return"] - clean) / abs(clean) if clean else np.nan
     return table
 
 

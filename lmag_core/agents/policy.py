@@ -32,7 +32,7 @@ from lmag_core.agents.weights import load_exactly, save_weights
 from lmag_core.config import AGENT_FILE
 from lmag_core.env.actions import decode
 from lmag_core.env.policy import Decision
-from lmag_core.errors import ModelNotAvailableError, RunFileError, damaged
+from lmag_core.errors import ConfigError, ModelNotAvailableError, RunFileError, damaged
 from lmag_core.variables import STATE_VARIABLES, flat_names
 
 MLP_WEIGHTS = "model.safetensors"
@@ -222,7 +222,11 @@ class MLPAgent(Agent):
         return self.scaler.size
 
     def preprocess_batch(self, observations: Sequence[dict]) -> np.ndarray:
-        return np.stack([self.scaler(obs) for obs in observations])
+        states = np.stack([self.scaler(obs) for obs in observations])
+        if np.isnan(states).any():
+            raise ConfigError("the MLP agent reads every variable and a value is missing (NaN): fill a missing "
+                              "sensor with fill='mid' or fill='last' (lmag_core.env.play.MissingSensors)")
+        return states
 
     def q_of(self, network: nn.Module, states: torch.Tensor) -> torch.Tensor:
         return network(states.float())
@@ -291,7 +295,9 @@ class LMAgent(Agent):
         return ids
 
     def q_of(self, network: nn.Module, states: torch.Tensor) -> torch.Tensor:
-        return network.q_values(states)  # compact text has no padding: the attention mask is all ones
+        # compact text has no padding; a [PAD] is a missing sensor's value (evaluation), masked out
+        absent = states == self.encoder.table.pad_id
+        return network.q_values(states, (~absent).long() if bool(absent.any()) else None)
 
     def make_target(self) -> nn.Module:
         return self.network.make_target()

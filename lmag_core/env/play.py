@@ -20,7 +20,7 @@ changes nothing for agents that read only that state (it does for a policy that 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,6 +86,57 @@ class ObservationNoise(gym.ObservationWrapper):
         return noisy
 
 
+FILLS = ("absent", "mid", "last")  # what a missing sensor's value becomes (MissingSensors)
+
+
+class MissingSensors(gym.ObservationWrapper):
+    """Some observed variables unavailable from day ``from_day`` of the season on (``info`` keeps the truth).
+
+    ``fill``: ``"absent"`` gives NaN, which the LM agent reads as a sentence without the value (a [PAD] token,
+    masked out) and the MLP agent refuses; ``"mid"`` gives the middle of the variable's normalisation range;
+    ``"last"`` the last value read before ``from_day`` (so ``from_day`` ≥ 1). Evaluation only: the agents are
+    not retrained.
+    """
+
+    def __init__(self, env: gym.Env, missing: Sequence[str], fill: str = "absent", from_day: int = 0) -> None:
+        super().__init__(env)
+        if not isinstance(env.observation_space, gym.spaces.Dict):
+            raise ConfigError("MissingSensors hides variables by name: it needs observation='dict'")
+        unknown = [n for n in missing if n not in env.observation_space.spaces]
+        if unknown or not missing:
+            raise ConfigError(f"missing sensors {unknown or list(missing)} are not observed variables; choose from "
+                              f"{', '.join(env.observation_space.spaces)}")
+        if fill not in FILLS:
+            raise ConfigError(f"fill={fill!r}: a missing sensor's value is one of {', '.join(FILLS)}")
+        if fill == "last" and from_day < 1:
+            raise ConfigError("fill='last' needs a value read before the sensor goes: give from_day >= 1")
+        self.missing, self.fill, self.from_day = tuple(missing), fill, int(from_day)
+        self._day, self._last = 0, {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._day, self._last = 0, {}
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        self._day += 1
+        return super().step(action)
+
+    def observation(self, obs: dict) -> dict:
+        if self._day < self.from_day:
+            self._last = {name: np.array(obs[name]) for name in self.missing}
+            return obs
+        shown = dict(obs)
+        for name in self.missing:
+            shape = np.shape(obs[name])
+            if self.fill == "absent":
+                shown[name] = np.full(shape, np.nan, dtype=np.float32)
+            elif self.fill == "mid":
+                var = variable(name)
+                shown[name] = np.full(shape, (var.low + var.high) / 2, dtype=np.float32)
+            else:
+                shown[name] = self._last[name].astype(np.float32)
+        return shown
+
 
 @dataclass
 class EvaluationResult:
@@ -120,8 +171,10 @@ def table_cells(means: Mapping[str, float], stds: Mapping[str, float]) -> dict[s
 
 def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: str = "all",
                   noise: Mapping | None = None, distribution: str = "uniform", max_episode_steps: int | None = None,
-                  noise_seed: int | None = None, years: list[int] | None = None) -> gym.Env:
-    """The environment a policy is evaluated in (dict actions: a Decision's amounts; optional observation noise)."""
+                  noise_seed: int | None = None, years: list[int] | None = None,
+                  sensors: Mapping | None = None) -> gym.Env:
+    """The environment a policy is evaluated in (dict actions: a Decision's amounts); optional observation noise
+    and missing sensors (``sensors``: :class:`MissingSensors`' keywords, e.g. ``{"missing": ["sw"], "fill": "mid"}``)."""
     from lmag_core.env.maize import DSSATMaizeEnv
 
     env: gym.Env = DSSATMaizeEnv(site=site, weather=weather, mode=mode, action_format="dict", years=years)
@@ -129,6 +182,8 @@ def make_eval_env(site: str = "florida-1982", weather: str | None = None, mode: 
         env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
     if noise:
         env = ObservationNoise(env, noise, distribution, seed=noise_seed)
+    if sensors:
+        env = MissingSensors(env, **sensors)
     return env
 
 
@@ -154,19 +209,19 @@ def check_soil_layers(policy, site: str, n_layers: int) -> None:
                           f"or train an agent on {site}")
 
 
-
 def play(policy: Policy, site: str = "florida-1982", weather: str | None = None, episodes: int = 1, seed: int = 0,
              reward=None, mode: str = "all", noise: Mapping | None = None, distribution: str = "uniform",
              max_episode_steps: int | None = None, name: str | None = None,
-             years: list[int] | None = None) -> EvaluationResult:
+             years: list[int] | None = None, sensors: Mapping | None = None) -> EvaluationResult:
     """Play ``policy`` greedily for ``episodes`` seasons (seeds ``seed``, ``seed + 1``, ...) and summarise them.
 
- ``reward`` (a preset name, weights or
-    'w1,w2,w3,w4') adds a ``return`` column under that reward. ``years``: with ``weather="historical"``,
-    the years a season's weather is drawn from (``[1990]``: that year's weather).
+    ``reward`` (a preset name, weights or 'w1,w2,w3,w4') adds a ``return`` column under that reward. ``years``:
+    with ``weather="historical"``, the years a season's weather is drawn from (``[1990]``: that year's weather).
+    ``noise`` and ``sensors`` change what the policy observes (:class:`ObservationNoise`, :class:`MissingSensors`).
     """
     weights = as_weights(reward) if reward is not None else None
-    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed, years=years)
+    env = make_eval_env(site, weather, mode, noise, distribution, max_episode_steps, noise_seed=seed, years=years,
+                        sensors=sensors)
     try:
         check_soil_layers(policy, site, env.unwrapped.n_layers)
         rows = [{"episode": i, **play_season(policy, env, seed + i, weights)} for i in range(episodes)]

@@ -110,12 +110,24 @@ class CompactEncoder(Encoder):
         return self._table
 
     def encode(self, obs: Observation) -> str:
-        return " ".join(str(i) for i in self.normaliser.normalise(obs))
+        """The integers of the observed values; a value that is NaN (a missing sensor) is left out."""
+        values = self.normaliser.flatten(obs)
+        absent = np.isnan(values)
+        integers = self.normaliser.normalise_values(np.where(absent, self.normaliser.low, values))
+        return " ".join(str(i) for i, gone in zip(integers, absent, strict=True) if not gone)
 
     def encode_ids_batch(self, observations: Iterable[Observation]) -> tuple[np.ndarray, np.ndarray]:
-        """Table lookup, no tokenizer call: equals the tokenizer's output on ``encode`` (tested)."""
-        ids = self.table.ids(self.normaliser.normalise_batch(observations))
-        return ids, np.ones_like(ids)
+        """Table lookup, no tokenizer call: equals the tokenizer's output on ``encode`` (tested). A NaN value
+        (a missing sensor) becomes [PAD] with mask 0 in its place: the sentence without it, every other value at
+        its own position."""
+        values = self.normaliser.flatten_batch(observations)
+        absent = np.isnan(values)
+        ids = self.table.ids(self.normaliser.normalise_values(np.where(absent, self.normaliser.low, values)))
+        mask = np.ones_like(ids)
+        if absent.any():
+            ids[:, 1:-1][absent] = self.table.pad_id
+            mask[:, 1:-1][absent] = 0
+        return ids, mask
 
 
 class DescriptiveEncoder(Encoder):

@@ -95,6 +95,11 @@ class Normaliser:
         return next(n for n in self.names if variable(n).per_layer and flat.startswith(n))
 
     # normalisation --------------------------------------------------------------------------------------
+    @property
+    def low(self) -> np.ndarray:
+        """Each flat value's lower normalisation bound, in its physical unit (known once ``n_layers`` is)."""
+        return self._low
+
     def flatten(self, obs: Observation) -> np.ndarray:
         """Physical values in schema order (float64, length ``size``)."""
         values = flatten(obs, self.names, self.n_layers)

@@ -66,6 +66,7 @@ class IntegerTokenTable:
         self.table = np.asarray([vocab[str(i)] for i in range(NORMALISED_MAX + 1)], dtype=np.int64)
         self.cls_id = int(tokenizer.cls_token_id)
         self.sep_id = int(tokenizer.sep_token_id)
+        self.pad_id = int(tokenizer.pad_token_id)  # a value not observed (a missing sensor), masked out
 
     def ids(self, integers: np.ndarray) -> np.ndarray:
         """``[CLS] ids [SEP]`` for integers shaped (..., n): int64 array shaped (..., n + 2)."""
