@@ -125,10 +125,11 @@ def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats:
 def missing_sensors_study(policy, k_values: Sequence[int] = (1, 2, 4), draws: int = 5, fill: str = "absent",
                           from_day: int = 0, site: str = "florida-1982", weather: str | None = None,
                           episodes: int = 1, seed: int = 0, reward="RF1", max_episode_steps: int | None = None,
-                          variables: Sequence[str] = STATE_VARIABLES) -> pd.DataFrame:
+                          variables: Sequence[str] = STATE_VARIABLES, years: list[int] | None = None) -> pd.DataFrame:
     """The policy's return under ``reward`` with ``k`` of the observed ``variables`` unavailable, for each ``k``
     in ``k_values``: ``draws`` sets of ``k`` drawn without repeats (seeded by ``seed``), each played for
-    ``episodes`` seasons, no retraining (:class:`~lmag_core.env.play.MissingSensors`: ``fill``, ``from_day``).
+    ``episodes`` seasons (``years``: with historical weather, the years drawn from), no retraining
+    (:class:`~lmag_core.env.play.MissingSensors`: ``fill``, ``from_day``).
 
     One row per set: ``k``, ``missing`` (the names), ``return`` (mean over the seasons) and ``change_pct``
     against all sensors read (``k`` 0, played first on the same seasons).
@@ -151,7 +152,7 @@ def missing_sensors_study(policy, k_values: Sequence[int] = (1, 2, 4), draws: in
     for missing in sets:
         sensors = {"missing": list(missing), "fill": fill, "from_day": from_day} if missing else None
         result = play(policy, site, weather, episodes, seed, reward, max_episode_steps=max_episode_steps,
-                      sensors=sensors, name=" ".join(missing) or "all read")
+                      sensors=sensors, name=" ".join(missing) or "all read", years=years)
         rows.append({"k": len(missing), "missing": " ".join(missing), "return": result.summary.loc["mean", "return"]})
     table = pd.DataFrame(rows)
     clean = table.loc[0, "return"]

@@ -1,0 +1,89 @@
+"""Missing sensors over seeds and held-out weather: the CROPS follow-up's claim that an LM agent copes with
+unavailable variables, tested on a grid's trained agents without retraining.
+
+For every done seed of the ``paper_tables`` grid's cells of ``--site`` and ``--reward`` (the agents named),
+the best checkpoint plays ``lmag_core.evaluation.missing_sensors_study``: all sensors read, then ``--draws``
+sets of k = 1, 2, 4 of the paper's 17 state variables unavailable for the whole season, on ``--seasons``
+held-out historical years (the site's UFGA years but the training year). The LM reads the sentence without
+them; the MLP gets each missing value as its normalisation mid-range, and as the last reading before day
+``--from-day``. Per agent, fill and k: the IQM over seeds of each seed's mean change against all read, with
+its 95 % stratified-bootstrap interval (lmag_core.results.intervals).
+
+    python benchmarks/missing_sensors.py --runs-dir runs/experiments     # writes results/missing_sensors/
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from lmag_core.env.sites import get_site
+from lmag_core.evaluation import missing_sensors_study
+from lmag_core.grid.cell import RESULT_FILE
+from lmag_core.grid.runner import cell_dir
+from lmag_core.grid.spec import load_grid
+from lmag_core.report import to_markdown
+from lmag_core.results.intervals import interval
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "results" / "missing_sensors"
+FILLS = {"lm": ("absent",), "mlp": ("mid", "last")}  # how each agent meets a missing value
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs-dir", default=str(ROOT / "runs" / "experiments"))
+    p.add_argument("--site", default="florida-1982")
+    p.add_argument("--reward", default="RF1")
+    p.add_argument("--agents", nargs="+", default=["mlp", "lm"])
+    p.add_argument("--k", type=int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--draws", type=int, default=5, help="sets of k variables per k")
+    p.add_argument("--seasons", type=int, default=5, help="held-out historical seasons per set")
+    p.add_argument("--from-day", type=int, default=30, help="the 'last' fill's last reading is the day before")
+    p.add_argument("--out", type=Path, default=OUT)
+    args = p.parse_args(argv)
+    site = get_site(args.site)
+    trained = site.name.rsplit("-", 1)[-1]  # the fixed weather's year the grid trained on (florida-1982: 1982)
+    years = [y for y in site.historical_years() if str(y) != trained]
+    grid = load_grid("paper_tables")
+    rows = []
+    for cell in grid.cells:
+        agent = cell.values["agent"]
+        if cell.config.site != args.site or cell.config.reward != args.reward or agent not in args.agents:
+            continue
+        folder = cell_dir(args.runs_dir, cell)
+        if not (folder / RESULT_FILE).is_file():
+            continue  # not trained here yet
+        for fill in FILLS[agent]:
+            table = missing_sensors_study(folder, tuple(args.k), args.draws, fill, args.from_day, args.site,
+                                          "historical", args.seasons, cell.seed, args.reward, years=years)
+            rows.append(table.assign(agent=agent, seed=cell.seed, fill=fill))
+            print(f"{cell.id} {fill}: " + ", ".join(f"k={k} {g['change_pct'].mean():+.1f}%"
+                                                    for k, g in table[table["k"] > 0].groupby("k")), flush=True)
+    if not rows:
+        raise SystemExit(f"no done {args.site} {args.reward} cell of {args.agents} in {args.runs_dir}")
+    seasons = pd.concat(rows, ignore_index=True)
+    summary = []
+    for (agent, fill, k), group in seasons[seasons["k"] > 0].groupby(["agent", "fill", "k"]):
+        per_seed = group.groupby("seed")["change_pct"].mean().to_numpy()
+        point, low, high = interval([per_seed])
+        summary.append({"agent": agent, "fill": fill, "k": k, "seeds": len(per_seed), "iqm_change_pct": point,
+                        "ci_low": low, "ci_high": high})
+    summary = pd.DataFrame(summary)
+    args.out.mkdir(parents=True, exist_ok=True)
+    seasons.to_csv(args.out / "sets.csv", index=False)
+    summary.to_csv(args.out / "summary.csv", index=False)
+    (args.out / "summary.md").write_text(
+        f"# Missing sensors: {args.site}, {args.reward}\n\n- command: `python benchmarks/missing_sensors.py "
+        f"{' '.join(argv or sys.argv[1:])}`\n- {args.seasons} held-out historical seasons per set, {args.draws} "
+        f"sets per k; change of the return against all sensors read, IQM over seeds with a 95 % bootstrap "
+        f"interval\n\n" + to_markdown(summary, index=False))
+    print(to_markdown(summary, index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
