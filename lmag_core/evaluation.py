@@ -102,8 +102,10 @@ def rewards_beaten(table: pd.DataFrame, baseline: str, columns: Sequence[str] = 
 
 def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats: int = 3, site: str = "florida-1982",
                 weather: str | None = None, seed: int = 0, reward="RF1", distribution: str = "uniform",
-                max_episode_steps: int | None = None, mode: str = "all") -> pd.DataFrame:
-    """Table 6: the policy's return under ``reward`` for each noise setting, ``repeats`` seasons each.
+                max_episode_steps: int | None = None, mode: str = "all", years: list[int] | None = None
+                ) -> pd.DataFrame:
+    """Table 6: the policy's return under ``reward`` for each noise setting, ``repeats`` seasons each (``years``:
+    with historical weather, the years drawn from).
 
     Columns: setting, mean, std, decrease_pct (versus the 'no noise' setting, evaluated first if absent).
     """
@@ -113,7 +115,7 @@ def noise_study(policy, settings: Mapping[str, Mapping] = TABLE6_NOISE, repeats:
     rows = []
     for label, spec in settings.items():
         result = evaluate(policy, site, weather, repeats, seed, reward, mode=mode, noise=spec,
-                          distribution=distribution, max_episode_steps=max_episode_steps, name=label)
+                          distribution=distribution, max_episode_steps=max_episode_steps, name=label, years=years)
         rows.append({"setting": label, "noise": _describe(spec), "mean": result.summary.loc["mean", "return"],
                      "std": result.summary.loc["std", "return"]})
     table = pd.DataFrame(rows).set_index("setting")
