@@ -36,7 +36,7 @@ OUT = ROOT / "results" / "robustness"
 FILLS = {"lm": ("absent",), "mlp": ("mid", "last")}  # how each agent meets a missing value
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--study", choices=["missing", "noise"], default="missing")
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "experiments"))
@@ -45,57 +45,75 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--agents", nargs="+", default=["mlp", "lm"])
     p.add_argument("--k", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--draws", type=int, default=5, help="sets of k variables per k")
-    p.add_argument("--seasons", type=int, default=5, help="held-out historical seasons per set")
+    p.add_argument("--seasons", type=int, default=5, help="held-out historical seasons per setting")
     p.add_argument("--from-day", type=int, default=30, help="the 'last' fill's last reading is the day before")
     p.add_argument("--out", type=Path, default=OUT)
-    args = p.parse_args(argv)
+    p.add_argument("--summary-only", action="store_true", help="summarise the sets.csv written before, no play")
+    return p.parse_args(argv)
+
+
+def play_cells(args: argparse.Namespace) -> pd.DataFrame:
+    """One row per cell seed, fill and setting: its return and its change against the clean setting."""
     site = get_site(args.site)
     trained = site.name.rsplit("-", 1)[-1]  # the fixed weather's year the grid trained on (florida-1982: 1982)
     years = [y for y in site.historical_years() if str(y) != trained]
-    grid = load_grid("paper_tables")
     rows = []
-    for cell in grid.cells:
-        agent = cell.values["agent"]
-        if cell.config.site != args.site or cell.config.reward != args.reward or agent not in args.agents:
-            continue
-        folder = cell_dir(args.runs_dir, cell)
-        if not (folder / RESULT_FILE).is_file():
-            continue  # not trained here yet
+    for cell in load_grid("paper_tables").cells:
+        agent, folder = cell.values["agent"], cell_dir(args.runs_dir, cell)
+        if (cell.config.site, cell.config.reward) != (args.site, args.reward) or agent not in args.agents \
+                or not (folder / RESULT_FILE).is_file():
+            continue  # another cell, or not trained here yet
         if args.study == "noise":
             table = noise_study(folder, repeats=args.seasons, site=args.site, weather="historical", seed=cell.seed,
                                 reward=args.reward, years=years).reset_index()
-            table = table.assign(k=table["setting"], change_pct=-table["decrease_pct"], fill="noise")
-            rows.append(table.assign(agent=agent, seed=cell.seed))
-            print(f"{cell.id}: " + ", ".join(f"{s} {c:+.1f}%" for s, c in zip(table["setting"], table["change_pct"],
-                                                                             strict=True)), flush=True)
-            continue
-        for fill in FILLS[agent]:
-            table = missing_sensors_study(folder, tuple(args.k), args.draws, fill, args.from_day, args.site,
-                                          "historical", args.seasons, cell.seed, args.reward, years=years)
-            rows.append(table.assign(agent=agent, seed=cell.seed, fill=fill))
-            print(f"{cell.id} {fill}: " + ", ".join(f"k={k} {g['change_pct'].mean():+.1f}%"
-                                                    for k, g in table[table["k"] > 0].groupby("k")), flush=True)
+            tables = [table.assign(fill="noise", **{"return": table["mean"]})]
+        else:
+            tables = [missing_sensors_study(folder, tuple(args.k), args.draws, fill, args.from_day, args.site,
+                                            "historical", args.seasons, cell.seed, args.reward, years=years)
+                      .assign(setting=lambda t: t["k"], fill=fill) for fill in FILLS[agent]]
+        for table in tables:
+            clean = table["return"].iloc[0]  # all sensors read, no noise: played first
+            table = table.assign(agent=agent, seed=cell.seed, change=table["return"] - clean,
+                                 change_pct=100 * (table["return"] - clean) / abs(clean))
+            rows.append(table[["agent", "seed", "fill", "setting", *(["missing"] if "missing" in table else []),
+                               "return", "change", "change_pct"]])
+            print(f"{cell.id} {table['fill'].iloc[0]}: clean {clean:.1f}; " + ", ".join(
+                f"{k} {g['change'].mean():+.1f}" for k, g in table.iloc[1:].groupby("setting", sort=False)), flush=True)
     if not rows:
         raise SystemExit(f"no done {args.site} {args.reward} cell of {args.agents} in {args.runs_dir}")
-    seasons = pd.concat(rows, ignore_index=True)
-    summary = []
-    studied = seasons[seasons["k"] != (0 if args.study == "missing" else "no noise")]
-    for (agent, fill, k), group in studied.groupby(["agent", "fill", "k"], sort=False):
-        per_seed = group.groupby("seed")["change_pct"].mean().to_numpy()
-        point, low, high = interval([per_seed])
-        summary.append({"agent": agent, "fill": fill, "k": k, "seeds": len(per_seed), "iqm_change_pct": point,
-                        "ci_low": low, "ci_high": high})
-    summary = pd.DataFrame(summary)
-    args.out = args.out / args.study
-    args.out.mkdir(parents=True, exist_ok=True)
-    seasons.to_csv(args.out / "sets.csv", index=False)
-    summary.to_csv(args.out / "summary.csv", index=False)
-    (args.out / "summary.md").write_text(
-        f"# {'Missing sensors' if args.study == 'missing' else 'Measurement noise (Table 6)'}: {args.site}, "
-        f"{args.reward}\n\n- command: `python benchmarks/robustness.py "
-        f"{' '.join(argv or sys.argv[1:])}`\n- {args.seasons} held-out historical seasons per setting"
-        f"{f', {args.draws} sets per k' if args.study == 'missing' else ''}; change of the return against all "
-        f"sensors read and no noise, IQM over seeds with a 95 % bootstrap interval\n\n" + to_markdown(summary, index=False))
+    return pd.concat(rows, ignore_index=True)
+
+
+def summarise(sets: pd.DataFrame) -> pd.DataFrame:
+    """Per agent, fill and setting: the IQM over seeds of each seed's mean change ($/ha and %), with intervals."""
+    first = sets.groupby(["agent", "seed", "fill"], sort=False).head(1).index
+    studied = sets.drop(index=first)
+    rows = []
+    for (agent, fill, setting), group in studied.groupby(["agent", "fill", "setting"], sort=False):
+        per_seed = group.groupby("seed")[["change", "change_pct"]].mean()
+        change, low, high = interval([per_seed["change"].to_numpy()])
+        pct, pct_low, pct_high = interval([per_seed["change_pct"].to_numpy()])
+        rows.append({"agent": agent, "fill": fill, "setting": setting, "seeds": len(per_seed), "iqm_change": change,
+                     "ci_low": low, "ci_high": high, "iqm_change_pct": pct, "pct_low": pct_low, "pct_high": pct_high})
+    return pd.DataFrame(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    out = args.out / args.study
+    sets = pd.read_csv(out / "sets.csv") if args.summary_only else play_cells(args)
+    summary = summarise(sets)
+    out.mkdir(parents=True, exist_ok=True)
+    sets.to_csv(out / "sets.csv", index=False)
+    summary.to_csv(out / "summary.csv", index=False)
+    title = "Missing sensors" if args.study == "missing" else "Measurement noise (Table 6)"
+    what = f", {args.draws} sets of k variables per k" if args.study == "missing" else ""
+    (out / "summary.md").write_text(
+        f"# {title}: {args.site}, {args.reward}\n\n- command: `python benchmarks/robustness.py "
+        f"{' '.join(argv or sys.argv[1:])}`\n- each seed's best checkpoint, no retraining; {args.seasons} held-out "
+        f"historical seasons per setting{what}; the change of the return ($/ha, and % of the clean return) against "
+        f"all sensors read and no noise on the same seasons, IQM over seeds with 95 % bootstrap intervals\n\n"
+        + to_markdown(summary, index=False))
     print(to_markdown(summary, index=False))
     return 0
 
