@@ -47,6 +47,7 @@ from lmag_core.errors import ConfigError
 from lmag_core.evaluation import evaluate
 from lmag_core.grid.spec import load_grid
 from lmag_core.policies.schedule import load_schedule
+from lmag_core.report import short_commit
 from lmag_core.results import learning_curves, run_curve
 from lmag_core.training import runs
 from lmag_core.training.loop import train
@@ -157,7 +158,7 @@ def take_rows(grid_name: str, cell_id: str, keep: str, target: float) -> str:
     diff = subprocess.run(["git", "diff", "--name-only", commit, "--", "lmag_core"], cwd=ROOT, capture_output=True,
                           text=True)
     changed = diff.stdout.split() if diff.returncode == 0 else [f"unknown (git diff: {diff.stderr.strip()[:80]})"]
-    return (f"{agent} {site} seed {seed}: {len(curve)} rows from {grid.name} {cell_id} (trained at {commit[:7]}; "
+    return (f"{agent} {site} seed {seed}: {len(curve)} rows from {grid.name} {cell_id} (trained at {short_commit(commit)}; "
             f"changed since: {', '.join(changed) or 'nothing in lmag_core'}); the {int(mine.sum())} rows replaced are in "
             f"{kept.relative_to(ROOT)}")
 

@@ -37,6 +37,8 @@ import threading
 import time
 from pathlib import Path
 
+from lmag_core.report import commit_stamp, short_commit
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "throughput" / "train_throughput.csv"
 BASE = "91c4a10"  # main before the learner overlapped DSSAT (issue: training bound by DSSAT)
@@ -176,11 +178,7 @@ def worktree(rev: str) -> Path:
 
 
 def commit_of(path: Path) -> str:
-    head = subprocess.run(["git", "-C", str(path), "rev-parse", "--short=7", "HEAD"], capture_output=True,
-                          text=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(path), "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True).stdout.strip()
-    return head + ("-dirty" if dirty else "")
+    return short_commit(commit_stamp(path))
 
 
 def cpu_model() -> str:
